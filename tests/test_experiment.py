@@ -141,3 +141,22 @@ def test_lockstep_rows_do_not_depend_on_the_batch(domain, method):
 
         acts = stacked(pols[:1] * 2, dom).actions(S, np.arange(2))
         assert np.allclose(acts, dom.code.values_of(pols[0].select_batch(S)))
+
+
+@pytest.mark.parametrize("domain", ["bicycle", "double_integrator"])
+def test_lockstep_trees_decide_as_each_tree_policy(domain):
+    """The batched P&L-2011 controller takes every run's own TreePolicy decisions."""
+    from hswarm.lab.lockstep import StackedTree, evaluate_many, stacked
+
+    dom = paper.make_domain(domain)
+    pols = [paper.train_policy(domain, "pl-2011", episodes=20, run=r) for r in range(4)]
+    ctrl = stacked(pols, dom)
+    assert isinstance(ctrl, StackedTree)
+    rng = np.random.default_rng(3)
+    S = paper.collect(dom, 30, 0, 7).s[rng.integers(0, 200, 300)]
+    rows = rng.integers(0, len(pols), S.shape[0])
+    want = np.concatenate([pols[i].act_batch(S[j : j + 1]) for j, i in enumerate(rows)])
+    assert np.array_equal(ctrl.actions(S, rows), want)
+    together = evaluate_many(dom, pols, max_steps=300)
+    alone = [evaluate_many(dom, [p], max_steps=300) for p in pols]
+    assert np.array_equal(together["steps"], np.concatenate([a["steps"] for a in alone]))

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from hswarm.binary_search import JointRBFFeatures, PolynomialFeatures, TreePolicy, centre_table
 from hswarm.features import FeatureMap
 from hswarm.policy import HPolicy, VModelPolicy
 
@@ -102,14 +103,86 @@ class StackedVModel:
         return self.U[q.argmax(axis=1)]
 
 
+class StackedTree:
+    """n P&L-2011 binary-search policies acting together: d sequential decisions per step, each
+    one batched over the runs (what :meth:`TreePolicy.select_batch` does for one policy).
+
+    Supported features: :class:`JointRBFFeatures` sharing grid, widths and constant (each run
+    with its own standardisation and principal components) and :class:`PolynomialFeatures`.
+    The state part of the RBF distances is computed once per step and the action part added per
+    decision, in the axis order of ``JointRBFFeatures.__call__``."""
+
+    def __init__(self, policies: Sequence[TreePolicy]):
+        self.code = policies[0].code
+        f0 = policies[0].features
+        for p in policies:
+            f = p.features
+            if p.code != self.code or type(f) is not type(f0):
+                raise ValueError("lock-step tree policies must share one code and feature kind")
+            if isinstance(f, JointRBFFeatures) and (
+                    f.grid.shape != f0.grid.shape or not np.array_equal(f.grid, f0.grid)
+                    or not np.array_equal(f.sigma, f0.sigma) or f.constant != f0.constant
+                    or f.components.shape != f0.components.shape):
+                raise ValueError("lock-step tree policies must share grid, σ and constant")
+        if not isinstance(f0, JointRBFFeatures | PolynomialFeatures):
+            raise TypeError(f"no lock-step form for {type(f0).__name__} features")
+        self.f0, self.rbf = f0, isinstance(f0, JointRBFFeatures)
+        self.W = np.stack([p.w for p in policies])  # (n, k)
+        self.table = centre_table(self.code)  # (2^(d+1) - 1, n_vars) interval centres
+        if self.rbf:
+            self.mean = np.stack([p.features.mean for p in policies])
+            self.std = np.stack([p.features.std for p in policies])
+            self.compsT = np.stack([p.features.components.T for p in policies])  # (n, sd, c)
+            self.n_pc = f0.components.shape[0]
+
+    def _values(self, d2_state, S, C, rows) -> np.ndarray:
+        """Values ``(n,)`` of the after-decision nodes with interval centres ``C (n, n_vars)``."""
+        if self.rbf:
+            f = self.f0
+            x = (C - f._mid) / f._half
+            d2 = d2_state.copy()
+            for j in range(x.shape[1]):
+                i = self.n_pc + j
+                d2 += ((x[:, j, None] - f.grid[None, :, i]) / f.sigma[i]) ** 2
+            phi = np.exp(-0.5 * d2)
+            v = np.matmul(phi[:, None, :], self.W[rows, : phi.shape[1], None])[:, 0, 0]
+            return v + (self.W[rows, -1] if f.constant else 0.0)
+        phi = self.f0(S, C)
+        return np.matmul(phi[:, None, :], self.W[rows][:, :, None])[:, 0, 0]
+
+    def actions(self, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        n = S.shape[0]
+        d2_state = None
+        if self.rbf:
+            f = self.f0
+            Z = (S - self.mean[rows]) / self.std[rows]
+            z = np.matmul(Z[:, None, :], self.compsT[rows])[:, 0, :]  # standardise -> PCA
+            d2_state = np.zeros((n, f.grid.shape[0]))
+            for i in range(self.n_pc):
+                d2_state += ((z[:, i, None] - f.grid[None, :, i]) / f.sigma[i]) ** 2
+        bits = np.zeros((n, self.code.d), dtype=np.uint8)
+        p = np.zeros(n, dtype=np.int64)
+        for level in range(self.code.d):  # sequential: decision l needs bits 0..l-1
+            base = (1 << (level + 1)) - 1  # centre_table row of (level + 1, prefix)
+            v0 = self._values(d2_state, S, self.table[base + 2 * p], rows)
+            v1 = self._values(d2_state, S, self.table[base + 2 * p + 1], rows)
+            bits[:, level] = v1 > v0  # ties -> 0, as TreePolicy
+            p = 2 * p + bits[:, level]
+        return self.code.values_of(bits)
+
+
 def stacked(policies: Sequence, domain):
-    """The lock-step controller of a list of policies (all H, or all V+model)."""
+    """The lock-step controller of a list of policies (all H, all V+model or all P&L trees;
+    anything else asks each run's policy in turn)."""
     if not policies:
         raise ValueError("no policies to evaluate")
     if all(isinstance(p, HPolicy) for p in policies):
         return StackedH(policies)
     if all(isinstance(p, VModelPolicy) for p in policies):
         return StackedVModel(policies, domain)
+    if all(isinstance(p, TreePolicy) for p in policies) and isinstance(
+            policies[0].features, JointRBFFeatures | PolynomialFeatures):
+        return StackedTree(policies)
     from hswarm.lab.baselines import RowwiseController  # P&L trees, uniform: one call per run
 
     return RowwiseController(policies, domain.code)

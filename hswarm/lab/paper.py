@@ -59,7 +59,8 @@ METHOD_KEYS: dict[str, str] = {
     "perturb": "paper §4.2: add U(0, perturb) to every reward (None: off)",
     "backend": "LP solver: 'highs' or 'clarabel'",
     "constraint_generation": "True, False or 'auto' (above cg_threshold rows)",
-    "cg_threshold": "constraint rows above which 'auto' uses constraint generation",
+    "cg_threshold": "constraint rows above which 'auto' uses constraint generation "
+                    "(None: 200 with psi, 2000 without)",
     "cg_init": "constraint generation: rows in the first LP",
     "cg_add": "constraint generation: most violated rows added per round",
     "lp_jobs": "threads for the independent per-dimension LPs",
@@ -80,8 +81,12 @@ _LP_DEFAULTS: dict[str, Any] = {
     "backend": "highs",
     # Constraint generation solves the same LP (it stops only when no sample constraint is
     # violated) on a small active set: ~20x faster for H-RALP on the bicycle at 1 000 episodes.
+    # cg_threshold None: 200 rows for L1-bounded LPs (psi set: 2k+1 columns after the split
+    # and a sparse optimum, so few rows are active; measured 3.6-4.3x faster on the bicycle
+    # and the double integrator at 100 episodes), 2000 otherwise (H-ALP's orthonormal basis
+    # has a handful of columns and is solved faster directly).
     "constraint_generation": "auto",
-    "cg_threshold": 2000,
+    "cg_threshold": None,
     "cg_init": 100,
     "cg_add": 50,
     "lp_jobs": 1,
@@ -333,13 +338,21 @@ def feature_map(s: Mapping[str, Any]) -> FeatureMap:
                       n_components=s["pca"], standardize=bool(s["standardize"]))
 
 
+def cg_threshold(s: Mapping[str, Any]) -> int:
+    """Rows above which ``constraint_generation="auto"`` generates constraints (see
+    ``_LP_DEFAULTS``): the setting, or 200 for L1-bounded LPs and 2000 for the others."""
+    if s.get("cg_threshold") is not None:
+        return int(s["cg_threshold"])
+    return 200 if s.get("psi") is not None else 2000
+
+
 def _lp_kwargs(s: Mapping[str, Any], *, basis: bool) -> dict:
     kw = {
         "backend": s["backend"],
         "nonneg": bool(s["nonneg"]),
         "weight_bound": s["weight_bound"],
         "constraint_generation": s["constraint_generation"],
-        "cg_threshold": int(s["cg_threshold"]),
+        "cg_threshold": cg_threshold(s),
         "cg_init": None if s["cg_init"] is None else int(s["cg_init"]),
         "cg_add": None if s["cg_add"] is None else int(s["cg_add"]),
         "perturb": s["perturb"],
