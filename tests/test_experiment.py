@@ -91,6 +91,27 @@ def test_resume_refuses_a_different_sweep(tmp_path, capsys):
     assert "different sweep" in capsys.readouterr().err
 
 
+def test_resume_allows_solver_changes_and_refuses_lp_changes(tmp_path, capsys):
+    """A resumed sweep whose code defaults changed: how the LP is solved may differ (recorded
+    in the session), which LP is solved may not."""
+    args = ["experiment", "pendulum", "--methods", "h-alp", "--episodes", "3", "--runs", "1",
+            "--quiet", "--no-figure", "--out", str(tmp_path)]
+    assert cli.main(args) == 0
+    meta_path = tmp_path / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    meta["settings"]["h-alp"]["cg_threshold"] = 12345  # as if made by an older default
+    meta_path.write_text(json.dumps(meta))
+    assert cli.main([a if a != "1" else "2" for a in args]) == 0  # --runs 2
+    sessions = json.loads(meta_path.read_text())["sessions"]
+    assert sessions[-1]["solver_settings_changed"]["h-alp"]["cg_threshold"][0] == 12345
+    assert len(experiment.read_runs(tmp_path / "runs.csv")) == 2
+    meta = json.loads(meta_path.read_text())
+    meta["settings"]["h-alp"]["sigma"] = 3.0  # a different LP: refused
+    meta_path.write_text(json.dumps(meta))
+    assert cli.main(args) == 2
+    assert "h-alp: sigma" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("bad, msg", [
     (["--episodes", "10,x"], "--episodes"),
     (["--episodes", "0"], "--episodes"),

@@ -495,11 +495,20 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: 
             f"{out} holds a different sweep ({old.get('identity')}); resume needs the same "
             f"domain, seed, preset and --set overrides, or use another --out"
         )
+    solver_changes: dict = {}
     if old is not None:  # the defaults may have changed in the code since: compare resolved
         env_now = _jsonable(paper.env_settings(cfg.domain, cfg.overrides, cfg.preset))
-        changed = [m for m in cfg.methods if m in old.get("settings", {}) and
-                   old["settings"][m] != _jsonable(paper.settings(cfg.domain, m, cfg.overrides,
-                                                                  cfg.preset))]
+        changed = []
+        for m in cfg.methods:
+            if m not in old.get("settings", {}):
+                continue
+            was = old["settings"][m]
+            now = _jsonable(paper.settings(cfg.domain, m, cfg.overrides, cfg.preset))
+            diff = {k for k in set(was) | set(now) if was.get(k) != now.get(k)}
+            if diff - paper.SOLVER_KEYS:
+                changed.append(f"{m}: {', '.join(sorted(diff - paper.SOLVER_KEYS))}")
+            elif diff:  # same LPs, solved another way: allowed, recorded in the session
+                solver_changes[m] = {k: [was.get(k), now.get(k)] for k in sorted(diff)}
         if old.get("env_settings", env_now) != env_now or changed:
             raise ValueError(
                 f"{out} was made with other settings (changed: {changed or 'domain'}); "
@@ -532,6 +541,8 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: 
                "chunk": chunk, "runs_before": len(done & {(m, e, r) for m in methods
                                                             for e in cfg.episodes
                                                             for r in range(cfg.runs)})}
+    if solver_changes:  # {method: {key: [before, now]}}
+        session["solver_settings_changed"] = solver_changes
     t0 = time.perf_counter()
     sessions_path = out / "sessions.json"
     past = (json.loads(sessions_path.read_text()) if sessions_path.exists()

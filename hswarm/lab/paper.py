@@ -67,6 +67,11 @@ METHOD_KEYS: dict[str, str] = {
     "max_actions": "ralp: largest action set searched exhaustively per decision",
 }
 
+# Settings that choose how the same LP is solved, not which LP (constraint generation stops only
+# when no sample constraint is violated): a resumed sweep may change them (recorded per session).
+SOLVER_KEYS = frozenset({"constraint_generation", "cg_threshold", "cg_init",
+                         "cg_add", "lp_jobs"})
+
 _LP_DEFAULTS: dict[str, Any] = {
     "standardize": True,
     "psi": None,
