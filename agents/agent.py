@@ -254,6 +254,24 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, session.ConfigError) as exc:
         print(f"hswarm agent: {exc}", file=sys.stderr)
         return 2
+    report: dict = {"agent": agent, "swarm": swarm, "dims": dims}
+
+    def body(z, received, published, drops) -> int:
+        return _run(z, args, swarm, agent, dims, received, published, drops, report)[0]
+
+    return serve(args, conf, report, body, label=f"hswarm agent {args.agent}")
+
+
+def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> int:
+    """The life of one decision process (an agent, a chain link, the central decider).
+
+    Installs the stop signals (and the parent watch with ``--exit-with-parent``), opens the
+    Zenoh session, runs ``body(z, received, published, drops) -> rc``, closes the session and
+    prints (and with ``--report`` writes) the report line with the per-key counters.  A stop
+    signal ends it with ``stopped_by``; a configuration, policy or input error with rc 2.
+    """
+    from hswarm.policy import PolicyFormatError
+
     signal.signal(signal.SIGTERM, SIGNALS.handler)
     signal.signal(signal.SIGINT, SIGNALS.handler)
     if args.exit_with_parent:
@@ -261,17 +279,14 @@ def main(args: argparse.Namespace) -> int:
     received: Counter[str] = Counter()
     published: Counter[str] = Counter()
     drops = wire.DropCounter(log)
-    report: dict = {"agent": agent, "swarm": swarm, "dims": dims}
-    rc = 0
-    t_start = time.time()
-    z = None
+    rc, z, t_start = 0, None, time.time()
     try:
         z = session.open_session(conf)
-        rc, policy_id = _run(z, args, swarm, agent, dims, received, published, drops, report)
+        rc = body(z, received, published, drops)
     except (_Stop, KeyboardInterrupt):
         report["stopped_by"] = "signal"
-    except (session.ConfigError, PolicyFetchError, ValueError) as exc:
-        print(f"hswarm agent {args.agent}: {exc}", file=sys.stderr)
+    except (session.ConfigError, PolicyFetchError, PolicyFormatError, ValueError) as exc:
+        print(f"{label}: {exc}", file=sys.stderr)
         report["error"] = str(exc)
         rc = 2
     finally:

@@ -44,7 +44,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -52,14 +51,11 @@ import zenoh
 
 from agents import session, wire
 from agents.agent import (
-    REPORT_PREFIX,
     SIGNALS,
-    PolicyFetchError,
-    _Stop,
-    _watch_parent,
     fetch_policy,
     format_dims,
     parse_dims,
+    serve,
 )
 from agents.launcher import (
     CHILD_ENV,
@@ -384,10 +380,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    import signal
-
-    from hswarm.policy import PolicyFormatError
-
     name = args.agent if args.role == "chain" else CENTRAL
     logging.basicConfig(level=logging.WARNING,
                         format=f"%(asctime)s {name} %(levelname)s %(message)s")
@@ -407,17 +399,9 @@ def main(args: argparse.Namespace) -> int:
     except (ValueError, session.ConfigError) as exc:
         print(f"hswarm coordination {args.role}: {exc}", file=sys.stderr)
         return 2
-    signal.signal(signal.SIGTERM, SIGNALS.handler)
-    signal.signal(signal.SIGINT, SIGNALS.handler)
-    if args.exit_with_parent:
-        _watch_parent(os.getppid())
-    received: Counter[str] = Counter()
-    published: Counter[str] = Counter()
-    drops = wire.DropCounter(log)
     report: dict = {"agent": name, "swarm": swarm, "role": args.role}
-    rc, z, t_start = 0, None, time.time()
-    try:
-        z = session.open_session(conf)
+
+    def body(z, received, published, drops) -> int:
         if args.policy:
             policy = load_policy(args.policy)
             policy_id = policy.policy_id
@@ -430,30 +414,13 @@ def main(args: argparse.Namespace) -> int:
             report["dims"] = dims
             if max(dims) >= policy.d:
                 raise ValueError(f"--dims {args.dims} exceeds the policy's {policy.d} levels")
-            rc = _chain(z, args, swarm, agent, dims, policy, policy_id, received, published,
+            return _chain(z, args, swarm, agent, dims, policy, policy_id, received, published,
+                          drops, report)
+        report["dims"] = sorted(i for g in groups for i in g)
+        return _central(z, args, swarm, names, groups, policy, policy_id, received, published,
                         drops, report)
-        else:
-            report["dims"] = sorted(i for g in groups for i in g)
-            rc = _central(z, args, swarm, names, groups, policy, policy_id, received,
-                          published, drops, report)
-    except (_Stop, KeyboardInterrupt):
-        report["stopped_by"] = "signal"
-    except (session.ConfigError, PolicyFetchError, PolicyFormatError, ValueError) as exc:
-        print(f"hswarm coordination {name}: {exc}", file=sys.stderr)
-        report["error"] = str(exc)
-        rc = 2
-    finally:
-        if z is not None:
-            with contextlib.suppress(Exception):
-                z.close()
-    report.update(received=dict(received), published=dict(published), dropped=drops.as_dict(),
-                  seconds=round(time.time() - t_start, 3),
-                  cpu_seconds=round(time.process_time(), 3))
-    line = json.dumps(report, sort_keys=True)
-    print(REPORT_PREFIX + line, flush=True)
-    if args.report:
-        Path(args.report).write_text(line + "\n")
-    return rc
+
+    return serve(args, conf, report, body, label=f"hswarm coordination {name}")
 
 
 # ====================================================================== plant side
@@ -469,35 +436,8 @@ class ReplayPlant(Plant):
             raise PlantError("replay states must be a non-empty (n, state_dim) array")
 
     def step_once(self) -> bool:
-        k = self.steps
-        s = self.replay[k % len(self.replay)]
-        self.poll_liveliness()
-        waiting = {a for a in self.agents if self.alive[a]}
-        got: dict[str, int] = {}
-        payload = wire.State(self.swarm, k, time.time_ns(), tuple(s.tolist()),
-                             self.policy_id).encode()
-        t0 = time.perf_counter_ns()
-        self._pub.put(payload)
-        self._arm_q.put((k, t0 + self.deadline_ns))
-        self.states_sent += 1
-        hit = False
-        while waiting:
-            if self._classify(self._sub.recv(), k, got, waiting):
-                hit = True
-                break
-        t1 = time.perf_counter_ns()
-        self.latency_us.append((t1 - t0) / 1e3)
-        self.deadline_steps += hit
-        while (extra := self._sub.try_recv()) is not None:
-            self._classify(extra, k, got, waiting)
-        local = {}
-        for a in self.agents:
-            if a in got:
-                local[a] = got[a]
-            else:
-                self.missing[a] += 1
-                local[a] = self.last.get(a, 0)
-        self.last.update(got)
+        s = self.replay[self.steps % len(self.replay)]
+        local, t0 = self.gather(self.steps, s)
         if np.array_equal(self.agg.assemble(local), self.policy.select(s)):
             self.agree_steps += 1
         self.steps += 1

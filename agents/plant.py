@@ -325,15 +325,15 @@ class Plant:
         self.drops.drop("unexpected_key", f"message on {key}, outside the protocol", key)
         return False
 
-    def step_once(self) -> bool:
-        """One control step; returns False once the episode is over."""
-        k = self.steps
-        s = self.env.physical_state
+    def gather(self, k: int, s: np.ndarray) -> tuple[dict[str, int], int]:
+        """Publish state ``s`` as step ``k`` and gather the bits of every live agent until all
+        have answered or the deadline passes; returns ``(bits per agent, t0_ns)``.  An agent
+        that did not answer keeps its last bits (counted in ``missing``)."""
         self.poll_liveliness()
         waiting = {a for a in self.agents if self.alive[a]}
         got: dict[str, int] = {}
-        msg = wire.State(self.swarm, k, time.time_ns(), tuple(s.tolist()), self.policy_id)
-        payload = msg.encode()
+        payload = wire.State(self.swarm, k, time.time_ns(), tuple(s.tolist()),
+                             self.policy_id).encode()
         t0 = time.perf_counter_ns()
         self._pub.put(payload)
         self._arm_q.put((k, t0 + self.deadline_ns))
@@ -358,6 +358,12 @@ class Plant:
                 self.missing[a] += 1
                 local[a] = self.last.get(a, 0)
         self.last.update(got)
+        return local, t0
+
+    def step_once(self) -> bool:
+        """One control step; returns False once the episode is over."""
+        s = self.env.physical_state
+        local, t0 = self.gather(self.steps, s)
         # the centralised decision on the same state, for `agreement` only: computed after the
         # gather so that it never delays the swarm's decision on a loaded machine
         central = self.policy.select(s)
