@@ -62,8 +62,8 @@ from agents.launcher import (
     LaunchError,
     count_agent_to_agent,
     read_reports,
+    shut_down,
     start_agents,
-    stop_agents,
 )
 from agents.plant import AgentsMissing, Plant, PlantError
 
@@ -554,24 +554,14 @@ def run_coordinated(
         if say is not None:
             say(f"{mode}: {len(procs)} processes for {len(plant.agents)} agents joined in "
                 f"{startup:.1f} s; running {n_steps} steps")
-        if on_step is None:
-            plant.run(n_steps, progress, every, restart=restart)
-        else:
-            plant.reset()
-            while plant.steps < n_steps:
-                more = plant.step_once()
-                if on_step(plant, procs) is False or not more:
-                    break
-        summary = plant.summary()
+        summary = plant.run(n_steps, progress, every, restart=restart, on_step=on_step,
+                            procs=procs)
         summary["startup_s"] = round(startup, 3)
     except KeyboardInterrupt:
         interrupted = True
         summary = plant.summary() if plant is not None else None
     finally:
-        codes = stop_agents(procs) if procs else {}
-        if plant is not None:
-            plant.close()
-        z.close()
+        codes = shut_down(procs, plant, z)
         reports = read_reports(workdir, procs)
         tmp.cleanup()
     if summary is None:

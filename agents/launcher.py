@@ -274,28 +274,14 @@ def run_swarm(
                 f"all {len(procs)} agents joined in {startup:.1f} s (each fetched policy "
                 f"{plant.policy_id[:12]} over the bus); running {n_steps} steps"
             )
-        if on_step is None:
-            plant.run(n_steps, progress, every, restart=restart)
-        else:
-            plant.reset()
-            while plant.steps < n_steps:
-                more = plant.step_once()
-                if on_step(plant, procs) is False:
-                    break
-                if progress is not None and (plant.steps % every == 0 or not more):
-                    progress(plant)
-                if not more:
-                    break
-        summary = plant.summary()
+        summary = plant.run(n_steps, progress, every, restart=restart, on_step=on_step,
+                            procs=procs)
         summary["startup_s"] = round(startup, 3)
     except KeyboardInterrupt:
         interrupted = True
         summary = plant.summary() if plant is not None else None
     finally:
-        codes = stop_agents(procs) if procs else {}
-        if plant is not None:
-            plant.close()
-        z.close()
+        codes = shut_down(procs, plant, z)
     reports = read_reports(workdir, procs)
     if summary is not None:
         summary["agent_reports"] = reports
@@ -309,6 +295,15 @@ def run_swarm(
     if summary is None:
         raise KeyboardInterrupt
     return summary
+
+
+def shut_down(procs: dict[str, subprocess.Popen], plant, z) -> dict[str, int]:
+    """End a run: stop the agent processes (their exit codes), close the plant and its session."""
+    codes = stop_agents(procs) if procs else {}
+    if plant is not None:
+        plant.close()
+    z.close()
+    return codes
 
 
 # ====================================================================== CLI

@@ -385,9 +385,13 @@ class Plant:
         every: int = 500,
         stop: threading.Event | None = None,
         restart: bool = False,
+        on_step: Callable | None = None,
+        procs: dict | None = None,
     ) -> dict:
         """Run up to ``steps`` steps (or until the episode ends; with ``restart`` a new episode
-        starts instead and ``episodes`` counts them); return :meth:`summary`."""
+        starts instead and ``episodes`` counts them); return :meth:`summary`.
+        ``on_step(plant, procs)`` is called after every step (fault tests kill, restart and
+        inject there); returning ``False`` ends the run."""
         gc.collect()
         gc.freeze()  # everything built so far is long-lived: keep it out of the collections
         self.reset()
@@ -396,6 +400,8 @@ class Plant:
         self._cpu0 = time.process_time()
         while self.steps < steps and not (stop is not None and stop.is_set()):
             more = self.step_once()
+            if on_step is not None and on_step(self, procs) is False:
+                break
             if progress is not None and (self.steps % every == 0 or not more):
                 progress(self)
             if not more:
