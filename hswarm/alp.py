@@ -26,7 +26,7 @@ Read next to the paper (Pazis & Parr 2011):
   ``full=True`` solves the joint LP for every dimension instead (the alternative §6 mentions).
 
 * :func:`h_ralp` — §6's H-RALP: RALP for V first, then the two trivial LPs of every dimension
-  with the same L1 bound ψ.
+  with the same L1 bound ψ (``psi_faces``: another bound for them, not in the paper).
 
 Options (the bicycle findings of ARCHITECTURE.md, all off by default = the literal reading):
 ``nonneg`` (H ≥ 0 / V ≥ 0 on every sampled state; valid when all rewards are ≥ 0),
@@ -698,6 +698,7 @@ def h_ralp(
     gamma: float,
     psi: float,
     *,
+    psi_faces: float | None = None,
     backend: str = DEFAULT_BACKEND,
     nonneg: bool = False,
     weight_bound: float | None = None,
@@ -715,9 +716,16 @@ def h_ralp(
     time_limit: float | None = None,
 ) -> HResult:
     """§6's H-RALP: V by RALP with L1 bound ψ, then the two trivial LPs of every dimension with
-    the same ψ (the feature basis is kept: the L1 bound is not basis-invariant)."""
+    the same ψ (the feature basis is kept: the L1 bound is not basis-invariant).
+
+    ``psi_faces`` (not in the paper): another L1 bound for the trivial LPs (``None``: ψ).
+    """
     if psi is None:
         raise ValueError("h_ralp needs psi (the L1 bound); for no regularisation use h_alp")
+    if psi_faces is not None and not (np.isfinite(psi_faces) and psi_faces > 0):
+        raise ValueError(f"psi_faces={psi_faces!r} is invalid: need a finite L1 bound > 0 "
+                         "(or None for psi)")
+    psi_h = float(psi if psi_faces is None else psi_faces)
     t0 = time.perf_counter()
     opts, data, bits = _common(
         samples,
@@ -748,7 +756,7 @@ def h_ralp(
     wv, st = _ralp_lp(data, psi, opts, f"{method} V (RALP, psi={psi:g})")
     V = (data.Psi2 @ wv) * data.live  # V(s'_j) from RALP, 0 after a terminal transition
     faces = [(i, x) for i in range(code.d) for x in (0, 1)]
-    shared = {"data": data, "bits": bits, "V": V, "psi": psi, "opts": opts, "method": method}
+    shared = {"data": data, "bits": bits, "V": V, "psi": psi_h, "opts": opts, "method": method}
     rest = _map([("trivial", ix) for ix in faces], shared, opts.jobs)
     U = [(rest[j][0], rest[j + 1][0]) for j in range(0, len(rest), 2)]
     lps = [st] + [s for _, s in rest]
@@ -775,7 +783,7 @@ def h_ralp(
         lps,
         t0,
         len(samples),
-        {"psi": float(psi), "perturb": perturb},
+        {"psi": float(psi), "psi_faces": psi_h, "perturb": perturb},
     )
     res.v_result = v_result
     return res

@@ -145,6 +145,11 @@ def test_learned_h_policy_beats_random_on_toy(method):
         res = alp.h_ralp(smp, fm, TOY, 0.95, psi=10.0)
         # the L1 bound holds on every face's weights (constant excluded)
         assert np.abs(res.W[:, :, :-1]).sum(axis=2).max() <= 10.0 + 1e-6
+        # psi_faces bounds the face LPs instead; V (the RALP) is the same
+        wide = alp.h_ralp(smp, fm, TOY, 0.95, psi=10.0, psi_faces=40.0)
+        assert np.allclose(wide.V, res.V)
+        l1 = np.abs(wide.W[:, :, :-1]).sum(axis=2).max()
+        assert 10.0 + 1e-3 < l1 <= 40.0 + 1e-6
     x0 = np.linspace(-0.9, 0.9, 10)
     rng = np.random.default_rng(1)
     random_score = toy_return(lambda x: rng.uniform(-1, 1, x.size), x0)
@@ -226,6 +231,8 @@ def test_bad_options_are_clear():
         alp.h_alp(smp, fm, ActionCode([(-1, 1, 2)]), GAMMA)
     with pytest.raises(ValueError, match="psi"):
         alp.h_ralp(smp, fm, code, GAMMA, None)
+    with pytest.raises(ValueError, match="psi_faces"):
+        alp.h_ralp(smp, fm, code, GAMMA, 1.0, psi_faces=-1.0)
 
 
 def test_orthonormal_basis_leaves_plain_alp_unchanged():

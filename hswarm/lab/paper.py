@@ -49,6 +49,7 @@ METHOD_KEYS: dict[str, str] = {
     "pca": "principal components kept after standardising (None: no PCA)",
     "standardize": "standardise the state with the samples' mean/std before PCA/RBFs",
     "psi": "L1 bound on the weights (RALP, H-RALP); None: unregularised",
+    "psi_faces": "H-RALP: L1 bound of the trivial face LPs (None: psi, as §6; not in the paper)",
     "nonneg": "H >= 0 (V >= 0) on every sampled state (valid when every reward is >= 0)",
     "objective": "'all': every face's objective over all samples; 'face': over its own samples",
     "weight_bound": "box |w| <= bound on the LP's coordinates (None: no box)",
@@ -75,6 +76,7 @@ SOLVER_KEYS = frozenset({"constraint_generation", "cg_threshold", "cg_init",
 _LP_DEFAULTS: dict[str, Any] = {
     "standardize": True,
     "psi": None,
+    "psi_faces": None,
     "nonneg": False,
     "objective": "face",  # not stated: see _OBJECTIVE_NOTE
     "weight_bound": None,
@@ -403,6 +405,7 @@ def train_h_ralp(domain, samples: Samples, s: Mapping[str, Any], rng=None):
     t0 = time.perf_counter()
     fmap = feature_map(s).fit(samples.s)
     res = alp.h_ralp(samples, fmap, domain.code, domain.gamma, float(s["psi"]),
+                     psi_faces=None if s["psi_faces"] is None else float(s["psi_faces"]),
                      objective=s["objective"], jobs=int(s["lp_jobs"]), rng=rng,
                      **_lp_kwargs(s, basis=False))
     res.policy.method = "h-ralp"
