@@ -35,7 +35,9 @@ only over its constrained samples), ``orthonormal`` (solve in an orthonormal bas
 span on the samples — the LP is invariant to it unless ψ or a box is given — with a relative
 singular-value cut-off), ``perturb`` (§4.2: a random constant in (0, ε) added to every reward),
 ``constraint_generation`` (solve on a subset of the sample constraints, add the most violated
-ones, repeat), ``backend`` and ``jobs`` (independent per-dimension LPs in threads).
+ones, repeat), ``backend`` and ``jobs`` (independent per-dimension LPs in worker processes),
+``presolve`` (HiGHS presolve; off by default: on these dense LPs it cost 1.0-2.8x the solve
+time and changed no optimum, measured in docs/learning.md).
 """
 
 from __future__ import annotations
@@ -134,6 +136,7 @@ class _Opts:
     cg_max_rounds: int
     jobs: int
     time_limit: float | None
+    presolve: bool = False
 
     def public(self) -> dict:
         return dict(self.__dict__)
@@ -171,7 +174,7 @@ class _Data:
 
     Psi: np.ndarray  # (n, p) features of s
     Psi2: np.ndarray  # (n, p) features of s2
-    Psi_all: np.ndarray  # (m, p) every sampled state (s and live s2), for nonneg rows
+    Psi_all: np.ndarray | None  # (m, p) every sampled state (s and live s2); None unless nonneg
     r: np.ndarray
     live: np.ndarray  # 1 - done, as float
     gamma: float
@@ -211,7 +214,9 @@ def _prepare(samples: Samples, fmap, gamma: float, opts: _Opts, perturb, rng) ->
     except RuntimeError as exc:
         raise ValueError(f"feature map not ready ({exc}): call fmap.fit(samples.s)") from None
     live = (~samples.done).astype(float)
-    M = np.unique(np.vstack([Phi, Phi2[samples.done == 0]]), axis=0)  # every sampled state once
+    M = None  # every sampled state once: needed for the basis and the nonneg rows only
+    if opts.orthonormal or opts.nonneg:
+        M = np.unique(np.vstack([Phi, Phi2[samples.done == 0]]), axis=0)
     T, const, rank = None, getattr(fmap, "constant_index", None), fmap.k
     if opts.orthonormal:
         # Orthonormal basis of span(φ) on the sampled states: M = U S Vᵀ, T = V_r S_r⁻¹ √m, so
@@ -240,17 +245,18 @@ def _solve(
     default, + ``Σ_{j∈J} |x_j| ≤ ψ`` for ``l1 = (J, ψ)``).
 
     The L1 bound uses the split ``x_J = p − q``, ``p, q ≥ 0``, ``Σ p + Σ q ≤ ψ`` (one extra row).
-    Rows of G are handed to the solver directly, or by constraint generation.
+    Rows of G are handed to the solver directly, or by constraint generation; the split's
+    extra columns are built only for the rows handed to the solver.
     """
     n_x = c.size
     lo, hi = np.full(n_x, -np.inf), np.full(n_x, np.inf)
     if opts.weight_bound is not None:
         lo[:boxed], hi[:boxed] = -opts.weight_bound, opts.weight_bound
     A_x = b_x = None
+    J = None
     if l1 is not None:
         J, psi = l1
-        G = np.hstack([G, -G[:, J]])  # x_J = p - q: columns of q are minus those of p
-        c = np.concatenate([c, -c[J]])
+        c = np.concatenate([c, -c[J]])  # x_J = p - q: columns of q are minus those of p
         lo_q, hi_q = (
             np.zeros(J.size),
             np.full(J.size, np.inf if opts.weight_bound is None else opts.weight_bound),
@@ -260,15 +266,33 @@ def _solve(
         row = np.zeros(c.size)
         row[J], row[n_x:] = 1.0, 1.0
         A_x, b_x = row[None, :], np.array([psi])
+
+    def rows(idx):
+        """Constraint rows ``idx`` in the solver's variables (``[p, q]`` with the split)."""
+        Gi = G[idx]
+        if J is None:
+            return sp.csr_matrix(Gi)
+        if sp.issparse(Gi):
+            return sp.hstack([Gi, -Gi[:, J]], format="csr")
+        return sp.csr_matrix(np.hstack([Gi, -Gi[:, J]]))
+
+    def merge(z: np.ndarray) -> np.ndarray:
+        """The solver's variables back to x (``x_J = p − q``)."""
+        if J is None:
+            return z
+        x = z[:n_x].copy()
+        x[J] -= z[n_x:]
+        return x
+
     m = G.shape[0]
     use_cg = opts.constraint_generation is True or (
         opts.constraint_generation == "auto" and m > opts.cg_threshold
     )
     try:
         if use_cg:
-            x, stats = _solve_cg(name, c, G, h, lo, hi, A_x, b_x, opts)
+            x, stats = _solve_cg(name, c, G, h, lo, hi, A_x, b_x, opts, rows, merge)
         else:
-            A = sp.vstack([-sp.csr_matrix(G)] + ([sp.csr_matrix(A_x)] if A_x is not None else []))
+            A = sp.vstack([-rows(slice(None))] + ([sp.csr_matrix(A_x)] if A_x is not None else []))
             b = np.concatenate([-h] + ([b_x] if b_x is not None else []))
             res = lp.solve(
                 c,
@@ -277,46 +301,48 @@ def _solve(
                 bounds=np.column_stack([lo, hi]),
                 backend=opts.backend,
                 time_limit=opts.time_limit,
+                presolve=opts.presolve,
             )
-            x = res.x
+            x = merge(res.x)
             stats = LPStats(name, m, c.size, res.seconds, res.iterations, opts.backend, 0, m)
     except lp.LPError as exc:
         raise type(exc)(f"{name}: {exc}\n  {_ADVICE}", exc.result) from None
-    if l1 is not None:  # back from the split: x_J = p - q
-        z, x = x, x[:n_x].copy()
-        x[l1[0]] -= z[n_x:]
     return x, stats
 
 
-def _solve_cg(name, c, G, h, lo, hi, A_x, b_x, opts: _Opts) -> tuple[np.ndarray, LPStats]:
+def _solve_cg(name, c, G, h, lo, hi, A_x, b_x, opts: _Opts, rows, merge):
     """Constraint generation: solve on a subset of the rows of ``G x ≥ h``, add the most
     violated rows, repeat until none is violated by more than ``cg_tol`` (relative to max |h|).
 
-    Variables without a bound get a temporary box ``±cg_bound`` so that the subset LPs stay
-    bounded; if it is still active at the end, the full LP is (numerically) unbounded.  At
-    convergence the subset optimum is feasible for every row, hence optimal for the full LP.
+    ``rows(idx)`` gives rows in the solver's variables and ``merge(z)`` maps a solution back to
+    x, so the violations are one product with G.  Variables without a bound get a temporary box
+    ``±cg_bound`` so that the subset LPs stay bounded; if it is still active at the end, the
+    full LP is (numerically) unbounded.  At convergence the subset optimum is feasible for every
+    row, hence optimal for the full LP.  Returns ``(x, stats)``.
     """
-    m, n_x = G.shape
+    m = G.shape[0]
+    n_z = c.size
     temp_lo, temp_hi = ~np.isfinite(lo), ~np.isfinite(hi)
     lo_t, hi_t = np.where(temp_lo, -opts.cg_bound, lo), np.where(temp_hi, opts.cg_bound, hi)
     bounds = np.column_stack([lo_t, hi_t])
     active = np.zeros(m, dtype=bool)
-    n0 = min(m, opts.cg_init or max(4 * n_x, 1000))
+    n0 = min(m, opts.cg_init or max(4 * n_z, 1000))
     active[np.linspace(0, m - 1, n0).astype(np.int64)] = True  # spread over the data
-    n_add = opts.cg_add or max(n_x, 100)
+    n_add = opts.cg_add or max(n_z, 100)
     tol = opts.cg_tol * max(1.0, float(np.abs(h).max()))
     Gs = sp.csr_matrix(G) if sp.issparse(G) else G
     seconds, iters, rounds, per_round = 0.0, 0, 0, []
     while True:
         idx = np.flatnonzero(active)
-        A = sp.vstack([-sp.csr_matrix(Gs[idx])] + ([sp.csr_matrix(A_x)] if A_x is not None else []))
+        A = sp.vstack([-rows(idx)] + ([sp.csr_matrix(A_x)] if A_x is not None else []))
         b = np.concatenate([-h[idx]] + ([b_x] if b_x is not None else []))
-        res = lp.solve(c, A, b, bounds=bounds, backend=opts.backend, time_limit=opts.time_limit)
+        res = lp.solve(c, A, b, bounds=bounds, backend=opts.backend, time_limit=opts.time_limit,
+                       presolve=opts.presolve)
         seconds += res.seconds
         per_round.append(res.seconds)
         iters += res.iterations
-        x = res.x
-        viol = h - Gs @ x  # > 0: row violated
+        z = res.x
+        viol = h - Gs @ merge(z)  # > 0: row violated
         viol[active] = -np.inf
         cand = np.flatnonzero(viol > tol)
         if cand.size == 0:
@@ -329,15 +355,15 @@ def _solve_cg(name, c, G, h, lo, hi, A_x, b_x, opts: _Opts) -> tuple[np.ndarray,
                 "use constraint_generation=False"
             )
         active[cand[np.argsort(-viol[cand])[:n_add]]] = True
-    hit = (temp_lo & (x <= -0.999 * opts.cg_bound)) | (temp_hi & (x >= 0.999 * opts.cg_bound))
+    hit = (temp_lo & (z <= -0.999 * opts.cg_bound)) | (temp_hi & (z >= 0.999 * opts.cg_bound))
     if np.any(hit):
         raise lp.LPUnbounded(
             f"LP unbounded: with every sample constraint satisfied, {int(hit.sum())} variables "
             f"still sit on the temporary box +-cg_bound={opts.cg_bound:g} of constraint "
             "generation (raise cg_bound if the values are really that large)"
         )
-    return x, LPStats(
-        name, m, c.size, seconds, iters, opts.backend, rounds, int(active.sum()), per_round
+    return merge(z), LPStats(
+        name, m, n_z, seconds, iters, opts.backend, rounds, int(active.sum()), per_round
     )
 
 
@@ -421,6 +447,7 @@ def ralp(
     cg_bound: float = 1e6,
     cg_max_rounds: int = 200,
     time_limit: float | None = None,
+    presolve: bool = False,
 ) -> RALPResult:
     """V by (regularised) ALP: §2.2 with sampled constraints, RALP's L1 bound ψ (Petrik 2010).
 
@@ -448,6 +475,7 @@ def ralp(
         cg_max_rounds=cg_max_rounds,
         jobs=1,
         time_limit=time_limit,
+        presolve=presolve,
     )
     data = _prepare(samples, fmap, gamma, opts, perturb, rng)
     w, stats = _ralp_lp(data, psi, opts, "RALP" if psi is not None else "ALP")
@@ -623,6 +651,7 @@ def h_alp(
     cg_max_rounds: int = 200,
     jobs: int = 1,
     time_limit: float | None = None,
+    presolve: bool = False,
 ) -> HResult:
     """§6's H-ALP: the joint LP for dimension 0, V from it, two trivial LPs per other dimension.
 
@@ -657,6 +686,7 @@ def h_alp(
         cg_max_rounds=cg_max_rounds,
         jobs=jobs,
         time_limit=time_limit,
+        presolve=presolve,
     )
     joint = [_joint_lp(data, bits, i, opts, v_vars, method) for i in range(1)]
     w0, w1, st = joint[0]
@@ -714,6 +744,7 @@ def h_ralp(
     cg_max_rounds: int = 200,
     jobs: int = 1,
     time_limit: float | None = None,
+    presolve: bool = False,
 ) -> HResult:
     """§6's H-RALP: V by RALP with L1 bound ψ, then the two trivial LPs of every dimension with
     the same ψ (the feature basis is kept: the L1 bound is not basis-invariant).
@@ -751,6 +782,7 @@ def h_ralp(
         cg_max_rounds=cg_max_rounds,
         jobs=jobs,
         time_limit=time_limit,
+        presolve=presolve,
     )
     method = "H-RALP"
     wv, st = _ralp_lp(data, psi, opts, f"{method} V (RALP, psi={psi:g})")

@@ -123,12 +123,14 @@ def solve(
     time_limit: float | None = None,
     max_iter: int | None = None,
     verbose: bool = False,
+    presolve: bool = True,
 ) -> LPResult:
     """Solve ``min c@x s.t. A_ub x <= b_ub, A_eq x == b_eq, bounds`` with one backend.
 
     ``bounds`` is ``None`` (all free), one ``(lo, hi)`` pair for every variable, or a list of
     pairs (``None`` for no bound).  With ``check=True`` (default) an infeasible, unbounded or
-    inaccurate outcome raises the matching :class:`LPError` subclass.
+    inaccurate outcome raises the matching :class:`LPError` subclass.  ``presolve`` switches
+    the solver's presolve (HiGHS presolve, Clarabel's ``presolve_enable``).
     """
     c = np.asarray(c, dtype=float).ravel()
     n = c.size
@@ -145,9 +147,10 @@ def solve(
         j = int(np.argmax(lo > hi))
         raise LPInfeasible(f"variable {j} has lower bound {lo[j]} above upper bound {hi[j]}")
     if backend == "clarabel":
-        res = _clarabel(c, Aub, bub, Aeq, beq, lo, hi, tol, time_limit, max_iter, verbose)
+        res = _clarabel(c, Aub, bub, Aeq, beq, lo, hi, tol, time_limit, max_iter, verbose,
+                        presolve)
     elif backend == "highs":
-        res = _highs(c, Aub, bub, Aeq, beq, lo, hi, time_limit, max_iter, verbose)
+        res = _highs(c, Aub, bub, Aeq, beq, lo, hi, time_limit, max_iter, verbose, presolve)
     else:
         raise ValueError(f"backend={backend!r} is unknown: use one of {BACKENDS}")
     if check and res.status != "optimal":
@@ -160,7 +163,8 @@ def solve(
     return res
 
 
-def _clarabel(c, Aub, bub, Aeq, beq, lo, hi, tol, time_limit, max_iter, verbose) -> LPResult:
+def _clarabel(c, Aub, bub, Aeq, beq, lo, hi, tol, time_limit, max_iter, verbose,
+              presolve=True) -> LPResult:
     import clarabel
 
     n = c.size
@@ -179,6 +183,7 @@ def _clarabel(c, Aub, bub, Aeq, beq, lo, hi, tol, time_limit, max_iter, verbose)
         cones.append(clarabel.NonnegativeConeT(m_ineq))
     settings = clarabel.DefaultSettings()
     settings.verbose = verbose
+    settings.presolve_enable = bool(presolve)
     settings.tol_gap_abs = settings.tol_gap_rel = tol
     settings.tol_feas = tol
     if time_limit is not None:
@@ -204,10 +209,11 @@ def _clarabel(c, Aub, bub, Aeq, beq, lo, hi, tol, time_limit, max_iter, verbose)
     return LPResult(x, obj, status, name, int(sol.iterations), seconds, "clarabel")
 
 
-def _highs(c, Aub, bub, Aeq, beq, lo, hi, time_limit, max_iter, verbose) -> LPResult:
+def _highs(c, Aub, bub, Aeq, beq, lo, hi, time_limit, max_iter, verbose,
+           presolve=True) -> LPResult:
     from scipy.optimize import linprog
 
-    options: dict = {"disp": verbose, "presolve": True}
+    options: dict = {"disp": verbose, "presolve": bool(presolve)}
     if time_limit is not None:
         options["time_limit"] = float(time_limit)
     if max_iter is not None:

@@ -179,6 +179,10 @@ def test_constraint_generation_equals_direct_solve():
         assert cg.lps[0].rounds > 0 and cg.lps[0].active_rows < direct.lps[0].rows
         assert cg.objective == pytest.approx(direct.objective, rel=1e-6, abs=1e-6)
         np.testing.assert_allclose(cg.values(fm, S), direct.values(fm, S), atol=1e-4)
+        for cg_mode in (False, True):  # presolve changes the path, not the LP
+            pre = alp.ralp(smp, fm, 0.95, psi, constraint_generation=cg_mode, cg_init=50,
+                           presolve=True, **kw)
+            assert pre.objective == pytest.approx(direct.objective, rel=1e-6, abs=1e-6)
     d = alp.h_alp(smp, fm, TOY, 0.95, nonneg=True, constraint_generation=False)
     c = alp.h_alp(smp, fm, TOY, 0.95, nonneg=True, constraint_generation=True, cg_init=64)
     np.testing.assert_allclose(c.policy.h_values(S), d.policy.h_values(S), atol=1e-4)
