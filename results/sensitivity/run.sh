@@ -14,3 +14,10 @@ $X --methods h-ralp --preset literal                        --out results/sensit
 # Pendulum H-RALP: the L1 bound of the trivial LPs (the paper: the same ψ = 100 as RALP's)
 P=".venv/bin/hswarm experiment pendulum --methods h-ralp --episodes 50,200,1000 --runs 20 --quiet"
 $P --set h-ralp.psi=1000                                    --out results/sensitivity/pendulum-hralp-psi1000
+# Session 2: what closes the gaps (seed 1 where a value was picked by looking at seed-0 runs)
+$X --methods h-alp --set h-alp.svd_rank=7 --runs 100        --out results/sensitivity/bicycle-rank7
+$X --methods h-alp --set h-alp.svd_rank=6 --runs 100        --out results/sensitivity/bicycle-rank6
+.venv/bin/hswarm experiment bicycle --methods h-alp --set h-alp.full=true --runs 100 --jobs 2 --quiet \
+    --out results/sensitivity/bicycle-full
+.venv/bin/hswarm experiment pendulum --methods h-ralp --set h-ralp.psi_faces=10000 --seed 1 --episodes 10,50,200,1000 \
+    --runs 50 --jobs 2 --quiet --out results/sensitivity/pendulum-hralp-psifaces1e4-seed1
