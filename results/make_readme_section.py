@@ -51,6 +51,34 @@ def di_claim(lqr) -> str:
             + "; ".join(parts))
 
 
+def _summary(path: Path) -> dict:
+    if not (path / "summary.csv").exists():
+        return {}
+    return {(r["method"], r["episodes"]): r for r in csv.DictReader(open(path / "summary.csv"))}
+
+
+def baselines_table() -> str:
+    """P&L-2011 and the floors beside H-ALP, per domain and size: mean (fraction at the limit)."""
+    lines = ["| domain | episodes | H-ALP | P&L-2011 | random weights | uniform |",
+             "| --- | ---: | ---: | ---: | ---: | ---: |"]
+    for dom, label, base in (("pendulum", "pendulum", "pendulum"),
+                             ("double_integrator", "double integrator", "double_integrator"),
+                             ("bicycle", "bicycle γ=0.98", "bicycle"),
+                             ("bicycle", "bicycle γ=0.9", "bicycle-gamma0.9")):
+        h, b = _summary(R / dom), _summary(R / "baselines" / base)
+        for e in (10, 20, 50, 100, 200, 500, 1000):
+            def c(tab, m):
+                r = tab.get((m, str(e)))
+                if r is None or not r["n"] or int(r["n"]) == 0:
+                    return "–"
+                n = "" if int(r["n"]) == 100 else f", {r['n']} runs"
+                return f"{float(r['mean']):.1f} ({float(r['frac_limit']):.2f}{n})"
+            hcell = c(h, "h-alp") if "gamma0.9" not in base else "–"
+            lines.append(f"| {label} | {e} | {hcell} | {c(b, 'pl-2011')} | "
+                         f"{c(b, 'random-weights')} | {c(b, 'uniform')} |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     meta = {d: json.loads((R / d / "meta.json").read_text())
             for d in ("bicycle", "pendulum", "double_integrator")}
@@ -61,6 +89,7 @@ def main() -> None:
         "bicycle_table": table(R / "bicycle"),
         "pendulum_table": table(R / "pendulum"),
         "di_table": table(R / "double_integrator"),
+        "baselines_table": baselines_table(),
         "b_alp50": fmt(cell("bicycle", "h-alp", 50, "frac_limit"), ".2f"),
         "b_ralp50": fmt(cell("bicycle", "h-ralp", 50, "frac_limit"), ".2f"),
         "b_alp100": fmt(cell("bicycle", "h-alp", 100, "frac_limit"), ".2f"),

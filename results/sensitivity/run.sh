@@ -21,3 +21,5 @@ $X --methods h-alp --set h-alp.svd_rank=6 --runs 100        --out results/sensit
     --out results/sensitivity/bicycle-full
 .venv/bin/hswarm experiment pendulum --methods h-ralp --set h-ralp.psi_faces=10000 --seed 1 --episodes 10,50,200,1000 \
     --runs 50 --jobs 2 --quiet --out results/sensitivity/pendulum-hralp-psifaces1e4-seed1
+.venv/bin/hswarm experiment double_integrator --methods h-ralp --set h-ralp.psi_faces=1000 --seed 1 \
+    --episodes 50,200,1000 --runs 30 --jobs 2 --quiet --out results/sensitivity/di-hralp-psifaces1e3-seed1
