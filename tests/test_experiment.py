@@ -31,11 +31,12 @@ def test_quick_end_to_end(tmp_path, capsys):
                      "--out", str(out)]) == 0
     runs = list(csv.DictReader(open(out / "runs.csv")))
     q = experiment.QUICK
-    assert len(runs) == 3 * q["runs"] * len(q["episodes"])
+    methods = experiment.DEFAULT_METHODS  # the paper's three, P&L-2011 and the two floors
+    assert len(methods) == 6 and len(runs) == 6 * q["runs"] * len(q["episodes"])
     assert tuple(runs[0]) == experiment.COLUMNS
     summary = list(csv.DictReader(open(out / "summary.csv")))
     assert {(s["method"], int(s["episodes"])) for s in summary} == {
-        (m, e) for m in ("h-alp", "h-ralp", "ralp") for e in q["episodes"]}
+        (m, e) for m in methods for e in q["episodes"]}
     for s in summary:
         assert float(s["ci_low"]) <= float(s["mean"]) <= float(s["ci_high"])
         assert 0.0 <= float(s["frac_limit"]) <= 1.0

@@ -44,7 +44,7 @@ COLUMNS = ("method", "episodes", "run", "seed", "total_reward", "steps", "balanc
            "train_seconds", "lp_seconds", "status", "n_samples")
 TIMING_COLUMNS = ("train_seconds", "lp_seconds")
 QUICK = {"runs": 4, "episodes": (10, 20)}
-DEFAULT_METHODS = ("h-alp", "h-ralp", "ralp")
+DEFAULT_METHODS = ("h-alp", "h-ralp", "ralp", "pl-2011", "random-weights", "uniform")
 PAPER_CLAIMS = {
     "pendulum": "all controllers perform well; H-RALP close to RALP; regularisation helps "
                 "(Figure 2a: H-RALP/RALP near the 3 000 maximum)",
