@@ -30,25 +30,37 @@ def _last(domain, method):
     return max(eps) if eps else None
 
 
+def _best(domain, method):
+    rows = [(float(r["mean"]), int(r["episodes"])) for r in
+            csv.DictReader(open(R / domain / "summary.csv")) if r["method"] == method
+            and r["episodes"] and int(r["n"]) == 100]
+    return max(rows) if rows else (None, None)
+
+
 def pendulum_claim() -> str:
     parts = []
-    for m, lab in (("h-ralp", "H-RALP"), ("h-alp", "H-ALP"), ("ralp", "RALP")):
+    for m, lab in (("h-ralp", "H-RALP"), ("h-alp", "H-ALP"), ("ralp", "RALP"),
+                   ("pl-2011", "P&L-2011")):
         e = _last("pendulum", m)
         if e is not None:
-            parts.append(f"{lab} {cell('pendulum', m, e):.0f} at {e} episodes")
-    e50 = cell("pendulum", "h-ralp", 50)
-    return ("mean total reward of the 3 000 maximum: " + "; ".join(parts)
-            + (f" (H-RALP at 50 episodes: {e50:.0f})" if e50 is not None else ""))
+            best, be = _best("pendulum", m)
+            extra = f" (best {best:.0f} at {be})" if be != e else ""
+            parts.append(f"{lab} {cell('pendulum', m, e):.0f}{extra}")
+    return ("mean total reward of the 3 000 maximum at 1 000 episodes: " + "; ".join(parts)
+            + " — **H-RALP is not close to RALP** (see below)")
 
 
 def di_claim(lqr) -> str:
     parts = []
-    for m, lab in (("h-alp", "H-ALP"), ("h-ralp", "H-RALP"), ("ralp", "RALP")):
+    for m, lab in (("ralp", "RALP"), ("h-alp", "H-ALP"), ("h-ralp", "H-RALP"),
+                   ("pl-2011", "P&L-2011")):
         e = _last("double_integrator", m)
         if e is not None:
-            parts.append(f"{lab} {lqr - cell('double_integrator', m, e):.1f} at {e} episodes")
-    return (f"cost above the LQR optimum ({-lqr:.3f}) for the same discretisation: "
-            + "; ".join(parts))
+            best, be = _best("double_integrator", m)
+            extra = f" (best {lqr - best:.1f} at {be})" if be != e else ""
+            parts.append(f"{lab} {lqr - cell('double_integrator', m, e):.1f}{extra}")
+    return (f"cost above the LQR optimum ({-lqr:.3f}) for the same discretisation at 1 000 "
+            "episodes: " + "; ".join(parts) + " — modest for H-ALP, not for H-RALP")
 
 
 def _summary(path: Path) -> dict:
@@ -61,22 +73,43 @@ def baselines_table() -> str:
     """P&L-2011 and the floors beside H-ALP, per domain and size: mean (fraction at the limit)."""
     lines = ["| domain | episodes | H-ALP | P&L-2011 | random weights | uniform |",
              "| --- | ---: | ---: | ---: | ---: | ---: |"]
-    for dom, label, base in (("pendulum", "pendulum", "pendulum"),
-                             ("double_integrator", "double integrator", "double_integrator"),
-                             ("bicycle", "bicycle γ=0.98", "bicycle"),
-                             ("bicycle", "bicycle γ=0.9", "bicycle-gamma0.9")):
-        h, b = _summary(R / dom), _summary(R / "baselines" / base)
+    for dom, label, base in (("pendulum", "pendulum", R / "pendulum"),
+                             ("double_integrator", "double integrator", R / "double_integrator"),
+                             ("bicycle", "bicycle γ=0.98", R / "bicycle"),
+                             ("bicycle", "bicycle γ=0.9", R / "baselines" / "bicycle-gamma0.9")):
+        h, b = _summary(R / dom), _summary(base)
         for e in (10, 20, 50, 100, 200, 500, 1000):
-            def c(tab, m):
+            def c(tab, m, e=e):
                 r = tab.get((m, str(e)))
                 if r is None or not r["n"] or int(r["n"]) == 0:
                     return "–"
                 n = "" if int(r["n"]) == 100 else f", {r['n']} runs"
                 return f"{float(r['mean']):.1f} ({float(r['frac_limit']):.2f}{n})"
-            hcell = c(h, "h-alp") if "gamma0.9" not in base else "–"
+            hcell = c(h, "h-alp") if "gamma0.9" not in base.name else "–"
             lines.append(f"| {label} | {e} | {hcell} | {c(b, 'pl-2011')} | "
                          f"{c(b, 'random-weights')} | {c(b, 'uniform')} |")
     return "\n".join(lines)
+
+
+def frac_range(path: Path, method: str) -> str:
+    """'a–b' over the sizes of a sweep: the fraction of runs at the step limit."""
+    tab = _summary(path)
+    fr = [float(r["frac_limit"]) for (m, e), r in tab.items() if m == method and e]
+    return f"{min(fr):.2f}–{max(fr):.2f}" if fr else "not run"
+
+
+def per_size(path: Path, method: str, key: str = "mean", spec: str = ".0f") -> str:
+    """'v@e, ...' of every size of a sweep."""
+    tab = _summary(path)
+    rows = sorted(((int(e), r) for (m, e), r in tab.items() if m == method and e),
+                  key=lambda t: t[0])
+    return ", ".join(f"{format(float(r[key]), spec)} at {e}" + ("" if r["n"] == "100" else
+                     f" ({r['n']} runs)") for e, r in rows) or "not run"
+
+
+def full50() -> float | None:
+    r = _summary(R / "sensitivity" / "bicycle-full").get(("h-alp", "50"))
+    return None if r is None else float(r["frac_limit"])
 
 
 def main() -> None:
@@ -94,6 +127,21 @@ def main() -> None:
         "b_ralp50": fmt(cell("bicycle", "h-ralp", 50, "frac_limit"), ".2f"),
         "b_alp100": fmt(cell("bicycle", "h-alp", 100, "frac_limit"), ".2f"),
         "b_ralp100": fmt(cell("bicycle", "h-ralp", 100, "frac_limit"), ".2f"),
+        "b_ralp200": fmt(cell("bicycle", "h-ralp", 200, "frac_limit"), ".2f"),
+        "pl09": "balanced " + frac_range(R / "baselines" / "bicycle-gamma0.9", "pl-2011"),
+        "full50": fmt(full50(), ".2f"),
+        "full_all": "balanced per size: " + per_size(R / "sensitivity" / "bicycle-full",
+                                                     "h-alp", "frac_limit", ".2f"),
+        "pend_psi": "ψ_faces = 10⁴ on fresh data (seed 1, 50 runs): mean total reward "
+                    + per_size(R / "sensitivity" / "pendulum-hralp-psifaces1e4-seed1", "h-ralp")
+                    + " episodes",
+        "di_psi": "(seed 1, 30 runs) the mean total reward is "
+                  + per_size(R / "sensitivity" / "di-hralp-psifaces1e3-seed1", "h-ralp", "mean",
+                             ".1f") + " episodes, survivors "
+                  + per_size(R / "sensitivity" / "di-hralp-psifaces1e3-seed1", "h-ralp",
+                             "frac_limit", ".2f"),
+        "compute": (ROOT / "results" / "compute.md").read_text().strip()
+        if (ROOT / "results" / "compute.md").exists() else "",
         "ralp_sec": f"{ralp_b['seconds_per_decision']:.2f}",
         "ralp_hours": f"{ralp_b['seconds_per_decision'] * 30000 * 100 * 7 / 3600:.0f}",
         "lqr": f"{lqr:.3f}",
