@@ -63,8 +63,8 @@ METHOD_KEYS: dict[str, str] = {
     "constraint_generation": "True, False or 'auto' (above cg_threshold rows)",
     "cg_threshold": "constraint rows above which 'auto' uses constraint generation "
                     "(None: 200 with psi, 2000 without)",
-    "cg_init": "constraint generation: rows in the first LP",
-    "cg_add": "constraint generation: most violated rows added per round",
+    "cg_init": "constraint generation: rows in the first LP (None: 100 with psi, 400 without)",
+    "cg_add": "constraint generation: most violated rows added per round (None: 50 / 200)",
     "lp_jobs": "threads for the independent per-dimension LPs",
     "max_actions": "ralp: largest action set searched exhaustively per decision",
 }
@@ -90,14 +90,15 @@ _LP_DEFAULTS: dict[str, Any] = {
     "presolve": False,
     # Constraint generation solves the same LP (it stops only when no sample constraint is
     # violated) on a small active set: ~20x faster for H-RALP on the bicycle at 1 000 episodes.
-    # cg_threshold None: 200 rows for L1-bounded LPs (psi set: 2k+1 columns after the split
-    # and a sparse optimum, so few rows are active; measured 3.6-4.3x faster on the bicycle
-    # and the double integrator at 100 episodes), 2000 otherwise (H-ALP's orthonormal basis
-    # has a handful of columns and is solved faster directly).
+    # None = by LP kind (see cg_options): L1-bounded LPs (psi set: 2k+1 columns after the split,
+    # sparse optimum, few active rows) from 200 rows, 100 initial rows, 50 added per round
+    # (3.6-4.3x faster than direct on the bicycle and the double integrator at 100 episodes);
+    # the others (H-ALP's orthonormal basis, a few dozen columns) from 2 000 rows, 400 initial,
+    # 200 added (1.6-2.5x faster than 100/50 at 500-1 000 episodes on all three domains).
     "constraint_generation": "auto",
     "cg_threshold": None,
-    "cg_init": 100,
-    "cg_add": 50,
+    "cg_init": None,
+    "cg_add": None,
     "lp_jobs": 1,
     "max_actions": 4096,
 }
@@ -347,12 +348,13 @@ def feature_map(s: Mapping[str, Any]) -> FeatureMap:
                       n_components=s["pca"], standardize=bool(s["standardize"]))
 
 
-def cg_threshold(s: Mapping[str, Any]) -> int:
-    """Rows above which ``constraint_generation="auto"`` generates constraints (see
-    ``_LP_DEFAULTS``): the setting, or 200 for L1-bounded LPs and 2000 for the others."""
-    if s.get("cg_threshold") is not None:
-        return int(s["cg_threshold"])
-    return 200 if s.get("psi") is not None else 2000
+def cg_options(s: Mapping[str, Any]) -> dict[str, int]:
+    """``cg_threshold, cg_init, cg_add`` of resolved settings: the setting where given, else the
+    default of the LP kind (with or without ψ, see ``_LP_DEFAULTS``)."""
+    l1 = s.get("psi") is not None
+    auto = {"cg_threshold": 200 if l1 else 2000, "cg_init": 100 if l1 else 400,
+            "cg_add": 50 if l1 else 200}
+    return {k: int(s[k]) if s.get(k) is not None else v for k, v in auto.items()}
 
 
 def _lp_kwargs(s: Mapping[str, Any], *, basis: bool) -> dict:
@@ -361,9 +363,7 @@ def _lp_kwargs(s: Mapping[str, Any], *, basis: bool) -> dict:
         "nonneg": bool(s["nonneg"]),
         "weight_bound": s["weight_bound"],
         "constraint_generation": s["constraint_generation"],
-        "cg_threshold": cg_threshold(s),
-        "cg_init": None if s["cg_init"] is None else int(s["cg_init"]),
-        "cg_add": None if s["cg_add"] is None else int(s["cg_add"]),
+        **cg_options(s),
         "perturb": s["perturb"],
         "presolve": bool(s.get("presolve", False)),
     }
