@@ -99,12 +99,11 @@ def frac_range(path: Path, method: str) -> str:
 
 
 def per_size(path: Path, method: str, key: str = "mean", spec: str = ".0f") -> str:
-    """'v@e, ...' of every size of a sweep."""
+    """'v at e, ...' over the sizes of a sweep (the caller states the number of runs)."""
     tab = _summary(path)
     rows = sorted(((int(e), r) for (m, e), r in tab.items() if m == method and e),
                   key=lambda t: t[0])
-    return ", ".join(f"{format(float(r[key]), spec)} at {e}" + ("" if r["n"] == "100" else
-                     f" ({r['n']} runs)") for e, r in rows) or "not run"
+    return ", ".join(f"{format(float(r[key]), spec)} at {e}" for e, r in rows) or "not run"
 
 
 def full50() -> float | None:
