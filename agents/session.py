@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import random
 import socket
 from pathlib import Path
 
@@ -178,9 +179,34 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
         ) from None
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port that is free right now on ``host`` (for tests and ``hswarm run``)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+def _ephemeral_range() -> tuple[int, int]:
+    """The kernel's range for outgoing connections' local ports (Linux; a common default)."""
+    try:
+        lo, hi = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(lo), int(hi)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_port(host: str = "127.0.0.1", *, tries: int = 200) -> int:
+    """A TCP port that is free right now on ``host`` (for tests and ``hswarm run``).
+
+    Chosen *below* the ephemeral range: a peer that keeps reconnecting to a loopback port in that
+    range before anyone listens can be handed the same port as its own source port and connect
+    to itself (TCP simultaneous open), which then keeps the listener from binding.
+    """
+    lo_eph, _ = _ephemeral_range()
+    lo, hi = 10000, max(10001, lo_eph - 1)
+    rng = random.Random()
+    for _ in range(tries):
+        port = rng.randrange(lo, hi)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                continue
+            return port
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:  # fall back to the kernel's pick
         s.bind((host, 0))
         return int(s.getsockname()[1])
 

@@ -131,3 +131,16 @@ def test_plant_names_the_missing_agents(tmp_path_factory) -> None:
     assert r.returncode == 2
     assert "agents agent_0, agent_1 of swarm 'lonely' did not come up" in r.stderr
     assert "hswarm agent --swarm" in r.stderr
+
+
+def test_free_port_is_bindable_and_outside_the_ephemeral_range():
+    """Ports for listeners that peers reach before they listen stay out of the range the kernel
+    hands out as source ports (a reconnecting peer could otherwise connect to itself)."""
+    import socket
+
+    lo_eph, _ = session._ephemeral_range()
+    for _ in range(20):
+        port = session.free_port()
+        assert 10000 <= port < lo_eph
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.bind(("127.0.0.1", port))
