@@ -182,3 +182,14 @@ def test_lockstep_trees_decide_as_each_tree_policy(domain):
     together = evaluate_many(dom, pols, max_steps=300)
     alone = [evaluate_many(dom, [p], max_steps=300) for p in pols]
     assert np.array_equal(together["steps"], np.concatenate([a["steps"] for a in alone]))
+
+
+def test_lp_options_compares_solver_paths_on_one_run():
+    from hswarm.lab import lp_options
+
+    rows = lp_options.compare("pendulum", "h-alp", 10, configs=("default", "presolve"))
+    assert [r["config"] for r in rows] == ["default", "presolve"]
+    assert rows[0]["max_abs_diff"] == 0.0 and rows[1]["same_weights"]  # presolve: same optimum
+    assert all(r["lp_seconds"] > 0 for r in rows)
+    with pytest.raises(ValueError, match="unknown configuration"):
+        lp_options.compare("pendulum", "h-alp", 10, configs=("fast",))
