@@ -196,6 +196,38 @@ class _Signals:
 SIGNALS = _Signals()
 
 
+def newest_state(sub, first, swarm: str, policy_id: str, received, drops):
+    """The newest valid :class:`wire.State` of sample ``first`` and whatever else is queued on
+    ``sub`` (a process that fell behind answers only the newest; the others count as stale), or
+    ``None``.  Every sample is counted in ``received`` per key; bad ones are dropped by cause."""
+    batch = [first]
+    while (nxt := sub.try_recv()) is not None:
+        batch.append(nxt)
+    st = None
+    for sample in batch:
+        key = str(sample.key_expr)
+        received[key] += 1
+        try:
+            cand = wire.decode_state(bytes(sample.payload.to_bytes()))
+        except wire.WireError as exc:
+            drops.drop(exc, key=key)
+            continue
+        if cand.swarm != swarm:
+            drops.drop("wrong_swarm", f"state of swarm {cand.swarm!r}", key)
+        elif cand.policy_id != policy_id:
+            drops.drop(
+                "wrong_policy",
+                f"state under policy {cand.policy_id[:12]}, this process holds "
+                f"{policy_id[:12]}: restart it to fetch the plant's policy",
+                key,
+            )
+        else:
+            if st is not None:
+                drops.drop("stale_state", "a newer state was already queued", key)
+            st = cand
+    return st
+
+
 def _echo(sub, pub, token, swarm, agent, dims, policy_id, received, report) -> int:
     """The transport floor: answer each state at once with fixed bits (benchmarks only)."""
     import msgpack
@@ -354,39 +386,15 @@ def _run(z, args, swarm, agent, dims, received, published, drops, report) -> tup
         return _echo(sub, pub, token, swarm, agent, dims_t, policy_id, received, report), policy_id
     try:
         while True:
-            batch = [SIGNALS.recv(sub)]
+            first = SIGNALS.recv(sub)
             t_in = time.perf_counter_ns()
-            while (nxt := sub.try_recv()) is not None:  # fallen behind: take all queued
-                batch.append(nxt)
-            st = None
-            for sample in batch:  # answer only the newest *valid* state of the batch
-                key = str(sample.key_expr)
-                received[key] += 1
-                try:
-                    cand = wire.decode_state(bytes(sample.payload.to_bytes()))
-                except wire.WireError as exc:
-                    drops.drop(exc, key=key)
-                    continue
-                if cand.swarm != swarm:
-                    drops.drop("wrong_swarm", f"state of swarm {cand.swarm!r}", key)
-                    continue
-                if cand.policy_id != policy_id:
-                    drops.drop(
-                        "wrong_policy",
-                        f"state under policy {cand.policy_id[:12]}, this agent holds "
-                        f"{policy_id[:12]}: restart the agent to fetch the plant's policy",
-                        key,
-                    )
-                    continue
-                if st is not None:
-                    drops.drop("stale_state", "a newer state was already queued", key)
-                st = cand
+            st = newest_state(sub, first, swarm, policy_id, received, drops)
             if st is None:
                 continue
             try:
                 h = W2 @ fmap.transform_one(np.asarray(st.state, dtype=float))
             except (ValueError, IndexError) as exc:
-                drops.drop("bad_state", f"{exc}", key)
+                drops.drop("bad_state", f"{exc}", skey)
                 continue
             h0, h1 = h[0::2], h[1::2]
             bits = int((h1 > h0).astype(np.int64) @ weights)

@@ -54,6 +54,7 @@ from agents.agent import (
     SIGNALS,
     fetch_policy,
     format_dims,
+    newest_state,
     parse_dims,
     serve,
 )
@@ -173,31 +174,6 @@ class _Tree:
         return int(v[1] > v[0]), float(v[1] - v[0])
 
 
-def _newest_state(sub, first, swarm, policy_id, received, drops):
-    """The newest valid state of ``first`` and whatever else is queued (others are stale)."""
-    batch = [first]
-    while (nxt := sub.try_recv()) is not None:
-        batch.append(nxt)
-    st = None
-    for sample in batch:
-        key = str(sample.key_expr)
-        received[key] += 1
-        try:
-            cand = wire.decode_state(bytes(sample.payload.to_bytes()))
-        except wire.WireError as exc:
-            drops.drop(exc, key=key)
-            continue
-        if cand.swarm != swarm:
-            drops.drop("wrong_swarm", f"state of swarm {cand.swarm!r}", key)
-        elif cand.policy_id != policy_id:
-            drops.drop("wrong_policy", f"state under policy {cand.policy_id[:12]}", key)
-        else:
-            if st is not None:
-                drops.drop("stale_state", "a newer state was already queued", key)
-            st = cand
-    return st
-
-
 def _chain(z, args, swarm, agent, dims, policy, policy_id, received, published, drops, report):
     """One link of the sequential chain (see the module docstring)."""
     lo = dims[0]
@@ -236,7 +212,7 @@ def _chain(z, args, swarm, agent, dims, policy, policy_id, received, published, 
     try:
         while True:
             if sub_c is None:  # agent 0: the state alone
-                st = _newest_state(sub_s, SIGNALS.recv(sub_s), swarm, policy_id, received, drops)
+                st = newest_state(sub_s, SIGNALS.recv(sub_s), swarm, policy_id, received, drops)
                 t_in = time.perf_counter_ns()
                 if st is None:
                     continue
@@ -269,7 +245,7 @@ def _chain(z, args, swarm, agent, dims, policy, policy_id, received, published, 
                     got = sub_s.try_recv()
                     if got is None:
                         got = SIGNALS.recv(sub_s)
-                    st = _newest_state(sub_s, got, swarm, policy_id, received, drops)
+                    st = newest_state(sub_s, got, swarm, policy_id, received, drops)
                     if st is not None:
                         states[st.step] = np.asarray(st.state, dtype=float)
                     if st is not None and st.step > step:
@@ -328,7 +304,7 @@ def _central(z, args, swarm, names, groups, policy, policy_id, received, publish
     busy: list[int] = []
     try:
         while True:
-            st = _newest_state(sub, SIGNALS.recv(sub), swarm, policy_id, received, drops)
+            st = newest_state(sub, SIGNALS.recv(sub), swarm, policy_id, received, drops)
             t_in = time.perf_counter_ns()
             if st is None:
                 continue
