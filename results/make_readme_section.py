@@ -24,49 +24,42 @@ def fmt(x, spec=".1f"):
     return "not run" if x is None else format(x, spec)
 
 
-def _last(domain, method):
-    eps = [int(r["episodes"]) for r in csv.DictReader(open(R / domain / "summary.csv"))
-           if r["method"] == method and r["episodes"] and int(r["n"]) == 100]
-    return max(eps) if eps else None
-
-
-def _best(domain, method):
-    rows = [(float(r["mean"]), int(r["episodes"])) for r in
-            csv.DictReader(open(R / domain / "summary.csv")) if r["method"] == method
-            and r["episodes"] and int(r["n"]) == 100]
-    return max(rows) if rows else (None, None)
-
-
-def pendulum_claim() -> str:
-    parts = []
-    for m, lab in (("h-ralp", "H-RALP"), ("h-alp", "H-ALP"), ("ralp", "RALP"),
-                   ("pl-2011", "P&L-2011")):
-        e = _last("pendulum", m)
-        if e is not None:
-            best, be = _best("pendulum", m)
-            extra = f" (best {best:.0f} at {be})" if be != e else ""
-            parts.append(f"{lab} {cell('pendulum', m, e):.0f}{extra}")
-    return ("mean total reward of the 3 000 maximum at 1 000 episodes: " + "; ".join(parts)
-            + " — **H-RALP is not close to RALP** (see below)")
-
-
-def di_claim(lqr) -> str:
-    parts = []
-    for m, lab in (("ralp", "RALP"), ("h-alp", "H-ALP"), ("h-ralp", "H-RALP"),
-                   ("pl-2011", "P&L-2011")):
-        e = _last("double_integrator", m)
-        if e is not None:
-            best, be = _best("double_integrator", m)
-            extra = f" (best {lqr - best:.1f} at {be})" if be != e else ""
-            parts.append(f"{lab} {lqr - cell('double_integrator', m, e):.1f}{extra}")
-    return (f"cost above the LQR optimum ({-lqr:.3f}) for the same discretisation at 1 000 "
-            "episodes: " + "; ".join(parts) + " — modest for H-ALP, not for H-RALP")
-
-
 def _summary(path: Path) -> dict:
     if not (path / "summary.csv").exists():
         return {}
     return {(r["method"], r["episodes"]): r for r in csv.DictReader(open(path / "summary.csv"))}
+
+
+def _points(domain: str, method: str) -> list[tuple[int, float]]:
+    """(episodes, mean) of a method's complete (100-run) points, by episodes."""
+    return sorted((int(e), float(r["mean"])) for (m, e), r in _summary(R / domain).items()
+                  if m == method and e and r["n"] == "100")
+
+
+def _claim(domain: str, methods, show) -> str:
+    """'label value (best value at e); ...' at each method's largest size, ``show(mean)``."""
+    parts = []
+    for m, lab in methods:
+        pts = _points(domain, m)
+        if pts:
+            (e_last, v_last), (e_best, v_best) = pts[-1], max(pts, key=lambda p: (p[1], p[0]))
+            extra = f" (best {show(v_best)} at {e_best})" if e_best != e_last else ""
+            parts.append(f"{lab} {show(v_last)}{extra}")
+    return "; ".join(parts)
+
+
+def pendulum_claim() -> str:
+    methods = (("h-ralp", "H-RALP"), ("h-alp", "H-ALP"), ("ralp", "RALP"), ("pl-2011", "P&L-2011"))
+    return ("mean total reward of the 3 000 maximum at 1 000 episodes: "
+            + _claim("pendulum", methods, lambda v: f"{v:.0f}")
+            + " — **H-RALP is not close to RALP** (see below)")
+
+
+def di_claim(lqr) -> str:
+    methods = (("ralp", "RALP"), ("h-alp", "H-ALP"), ("h-ralp", "H-RALP"), ("pl-2011", "P&L-2011"))
+    return (f"cost above the LQR optimum ({-lqr:.3f}) for the same discretisation at 1 000 "
+            "episodes: " + _claim("double_integrator", methods, lambda v: f"{lqr - v:.1f}")
+            + " — modest for H-ALP, not for H-RALP")
 
 
 def baselines_table() -> str:

@@ -53,7 +53,7 @@ def compare(domain: str, method: str, episodes: int, *, run: int = 0, seed: int 
         t0 = time.perf_counter()
         policy, info = paper.train(dom, method, samples, s, paper.train_rng(seed, episodes, run))
         secs = time.perf_counter() - t0
-        w = np.asarray(getattr(policy, "W", getattr(policy, "w", np.zeros(1))), dtype=float)
+        w = np.asarray(policy.W if hasattr(policy, "W") else policy.w, dtype=float)  # H / V
         ref = w if ref is None else ref
         diff = float(np.max(np.abs(w - ref))) if w.shape == ref.shape else float("inf")
         rows.append({"config": name, "train_seconds": round(secs, 3),
