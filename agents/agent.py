@@ -322,11 +322,8 @@ def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> 
         report["error"] = str(exc)
         rc = 2
     finally:
-        if z is not None:
-            try:
-                z.close()
-            except Exception:  # closing twice or a dead runtime: nothing left to free
-                pass
+        if z is not None:  # bounded: a wedged runtime must not cost the report below
+            session.close_within([z.close], what=f"{label}'s Zenoh session")
     report.update(
         received=dict(received),
         published=dict(published),

@@ -300,9 +300,8 @@ def run_swarm(
 def shut_down(procs: dict[str, subprocess.Popen], plant, z) -> dict[str, int]:
     """End a run: stop the agent processes (their exit codes), close the plant and its session."""
     codes = stop_agents(procs) if procs else {}
-    if plant is not None:
-        plant.close()
-    z.close()
+    closers = [plant.close] if plant is not None else []
+    session.close_within([*closers, z.close], what="the plant's Zenoh session")
     return codes
 
 

@@ -623,9 +623,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"hswarm plant: {exc}", file=sys.stderr)
         return 2
     finally:
-        if plant is not None:
-            plant.close()
-        z.close()
+        closers = [plant.close] if plant is not None else []
+        session.close_within([*closers, z.close], what="the plant's Zenoh session")
     if summary is None:
         return 130
     print(summary_table(summary), flush=True)

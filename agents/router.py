@@ -85,6 +85,7 @@ def main(args: argparse.Namespace) -> int:
     except (_Stop, KeyboardInterrupt):
         pass
     finally:
-        z.close()
-    print("hswarm router: closed", flush=True)
+        closed = session.close_within([z.close], what="the router's Zenoh session")
+    print("hswarm router: closed" if closed else "hswarm router: stopped (close timed out)",
+          flush=True)
     return 0

@@ -2,7 +2,9 @@
 
 The embedded default (:data:`DEFAULT`, the same as ``deploy/zenoh/peer-loopback.json5``) is peer
 mode on loopback with explicit TCP endpoints: the plant listens on ``tcp/127.0.0.1:7460`` and the
-agents connect to it; multicast scouting is off (nothing leaves the machine, no router needed); the
+agents connect to it; multicast scouting is off (nothing leaves the machine, no router needed) and
+so is gossip (agents need no discovery of each other, and gossip under 16 joins at once wedged the
+plant's routing in eclipse-zenoh 1.10.2); the
 link lease is 1 s so a frozen process is declared dead in about a second (default Zenoh: 10 s); and
 the low-latency unicast transport is on (measured on 2 cores: 16 agents p50 1.09 -> 0.82 ms,
 p99 2.26 -> 1.40 ms; it needs QoS off and does not fragment, hence the chunked policy replies).
@@ -15,22 +17,41 @@ on ``transport/unicast/lowlatency``/``qos`` (peers negotiate down, but mixing co
 from __future__ import annotations
 
 import argparse
+import contextlib
 import copy
 import json
+import logging
+import os
 import random
 import socket
+import sys
+import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
 
+log = logging.getLogger("hswarm.session")
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7460"
+
+#: Seconds :func:`close_within` waits for undeclarations and ``Session.close``.
+CLOSE_TIMEOUT = 10.0
+
+#: What failed to close in time (a wedged Zenoh runtime); non-empty -> :func:`finish` skips the
+#: interpreter's teardown, which would wait on that runtime forever.
+STUCK: list[str] = []
 
 #: The embedded default (peer mode on loopback).  ``listen``/``connect`` are filled per role.
 DEFAULT: dict = {
     "mode": "peer",
     "listen": {"endpoints": []},
     "connect": {"endpoints": []},
-    "scouting": {"multicast": {"enabled": False}},
+    # gossip off: in the star every agent talks to the plant directly, so peer discovery has
+    # nothing to find; with it on, 16 peers joining at once could wedge the plant's routing
+    # (eclipse-zenoh 1.10.2: an rx thread holds the routing lock in Gossip::link_states while
+    # its low-latency send blocks; zenoh issue #2581; measured here: 1 run in 9)
+    "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     "transport": {
         "link": {"tx": {"lease": 1000}},
         "unicast": {"lowlatency": True, "qos": {"enabled": False}},
@@ -177,6 +198,48 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
             "free / is "
             "the listener up?) and the configuration file"
         ) from None
+
+
+def close_within(
+    closers: list[Callable[[], object]], timeout: float = CLOSE_TIMEOUT, what: str = "Zenoh"
+) -> bool:
+    """Run ``closers`` in order on a daemon thread and wait at most ``timeout`` s.
+
+    Returns ``False`` (logged, and recorded in :data:`STUCK`) if they did not finish: a Zenoh
+    runtime whose routing is wedged blocks ``undeclare``/``close`` forever, and a process that
+    must report and exit should not block with it.  Exceptions of a closer are ignored (closing
+    twice or after the session is gone)."""
+    done = threading.Event()
+
+    def run() -> None:
+        try:
+            for close in closers:
+                with contextlib.suppress(Exception):
+                    close()
+        finally:
+            done.set()
+
+    threading.Thread(target=run, name="zenoh-close", daemon=True).start()
+    if done.wait(timeout):
+        return True
+    msg = (
+        f"{what} did not close within {timeout:g} s (the Zenoh runtime is wedged): exiting "
+        "without waiting for it; rerun with RUST_LOG=zenoh=debug to see where it stopped"
+    )
+    log.warning(msg)
+    STUCK.append(msg)
+    return False
+
+
+def finish(rc: int) -> int:
+    """Return ``rc``, or, if a session failed to close (:data:`STUCK`), flush the output and end
+    the process now with ``rc``: the interpreter's teardown would wait on the wedged runtime."""
+    if not STUCK:
+        return rc
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(rc)
 
 
 def _ephemeral_range() -> tuple[int, int]:

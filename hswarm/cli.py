@@ -82,10 +82,12 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args._main(args) or 0)
+        rc = int(args._main(args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        rc = 130
+    session = sys.modules.get("agents.session")  # loaded by the runtime commands only
+    return session.finish(rc) if session is not None else rc
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ def test_peer_loopback_file_is_the_embedded_default() -> None:
         a = session.make_config(role, str(ZDIR / "peer-loopback.json5"))
         b = session.make_config(role)
         for key in ("mode", "listen/endpoints", "connect/endpoints", "scouting/multicast",
-                    "transport/link/tx/lease", "transport/unicast"):
+                    "scouting/gossip/enabled", "transport/link/tx/lease", "transport/unicast"):
             assert _json(a, key) == _json(b, key), (role, key)
 
 

@@ -23,6 +23,8 @@ def test_embedded_default_is_a_loopback_star() -> None:
     for c in (plant, agent):
         assert _j(c, "mode") == "peer"
         assert _j(c, "scouting/multicast/enabled") is False
+        # gossip under 16 simultaneous joins wedged the plant's routing (session.DEFAULT)
+        assert _j(c, "scouting/gossip/enabled") is False
         assert _j(c, "transport/link/tx/lease") == 1000
         assert _j(c, "transport/unicast/lowlatency") is True
     assert _j(plant, "listen/endpoints") == [session.DEFAULT_ENDPOINT]
@@ -144,3 +146,30 @@ def test_free_port_is_bindable_and_outside_the_ephemeral_range():
         assert 10000 <= port < lo_eph
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
             s.bind(("127.0.0.1", port))
+
+
+def test_close_within_bounds_a_wedged_close_and_finish_exits_anyway(tmp_path) -> None:
+    """A close that never returns (as Zenoh's does when its routing is wedged) costs at most the
+    timeout, is recorded, and the process still exits with its code and its output flushed --
+    even with a non-daemon thread still blocked, which would hold a normal exit forever."""
+    script = textwrap.dedent(
+        """
+        import threading, time
+        from agents import session
+        calls = []
+        assert session.close_within([lambda: calls.append(1)], timeout=5) and calls == [1]
+        assert not session.STUCK
+        forever = threading.Event()
+        threading.Thread(target=forever.wait).start()  # non-daemon: blocks a normal exit
+        t = time.monotonic()
+        ok = session.close_within([lambda: 1 / 0, forever.wait], timeout=0.3, what="the test")
+        print("ok", ok, "waited", round(time.monotonic() - t, 1), "stuck", len(session.STUCK))
+        print("exiting", end="")  # no newline: only an explicit flush gets this out
+        session.finish(7)
+        """
+    )
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                       timeout=60, cwd=ROOT)
+    assert r.returncode == 7, r.stdout + r.stderr
+    assert "ok False waited 0.3 stuck 1" in r.stdout and r.stdout.endswith("exiting")
+    assert "the test did not close within 0.3 s" in r.stderr
