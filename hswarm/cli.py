@@ -24,6 +24,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "swarm": ("agents.bench_swarm", "per-step latency of the swarm over Zenoh vs centralised"),
     "coordination": ("hswarm.lab.bench_coordination", "h vs sequential vs central coordination"),
     "envs": ("hswarm.lab.bench_envs", "bicycle run-steps per second, 1 vs 100 runs"),
+    "startup": ("agents.bench_startup", "swarm start-up: failures and join time per Zenoh setting"),
 }
 
 
