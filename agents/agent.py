@@ -322,6 +322,7 @@ def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> 
         report["error"] = str(exc)
         rc = 2
     finally:
+        SIGNALS.raise_now = False  # a second signal must not cut the close and the report
         if z is not None:  # bounded: a wedged runtime must not cost the report below
             session.close_within([z.close], what=f"{label}'s Zenoh session")
     report.update(
