@@ -34,6 +34,7 @@ from agents.plant import (
     Plant,
     PlantError,
     add_run_arguments,
+    close_plant,
     parse_groups,
     progress_line,
     summary_table,
@@ -300,8 +301,7 @@ def run_swarm(
 def shut_down(procs: dict[str, subprocess.Popen], plant, z) -> dict[str, int]:
     """End a run: stop the agent processes (their exit codes), close the plant and its session."""
     codes = stop_agents(procs) if procs else {}
-    closers = [plant.close] if plant is not None else []
-    session.close_within([*closers, z.close], what="the plant's Zenoh session")
+    close_plant(plant, z)
     return codes
 
 

@@ -475,6 +475,13 @@ class Plant:
         self._server.join(timeout=2)
 
 
+def close_plant(plant: Plant | None, z: zenoh.Session) -> bool:
+    """Close ``plant`` (if it was made) and then its session, bounded by
+    :func:`session.close_within`; ``False`` if Zenoh was wedged."""
+    closers = [plant.close] if plant is not None else []
+    return session.close_within([*closers, z.close], what="the plant's Zenoh session")
+
+
 # ====================================================================== CLI
 def parse_groups(text: str | None, n_agents: int | None):
     """``--groups "0-7;8-15"`` → lists; else ``--agents N`` → N; else None (one per variable)."""
@@ -623,8 +630,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"hswarm plant: {exc}", file=sys.stderr)
         return 2
     finally:
-        closers = [plant.close] if plant is not None else []
-        session.close_within([*closers, z.close], what="the plant's Zenoh session")
+        close_plant(plant, z)
     if summary is None:
         return 130
     print(summary_table(summary), flush=True)
