@@ -76,7 +76,7 @@ def trial(policy: str, domain: str, agents: int, steps: int, cfgs: list[str], ti
         rc, tail = r.returncode, (r.stderr.strip().splitlines() or [""])[-1][:300]
     except subprocess.TimeoutExpired:
         rc, tail = None, f"killed after {timeout:g} s"
-    row = {"rc": rc, "wall_s": round(time.monotonic() - t0, 2), "error": tail if rc else ""}
+    row = {"rc": rc, "wall_s": round(time.monotonic() - t0, 2), "error": tail if rc != 0 else ""}
     if rc == 0 and out.is_file():
         row["startup_s"] = json.loads(out.read_text()).get("startup_s")
     return row

@@ -50,7 +50,8 @@ DEFAULT: dict = {
     # gossip off: in the star every agent talks to the plant directly, so peer discovery has
     # nothing to find; with it on, 16 peers joining at once could wedge the plant's routing
     # (eclipse-zenoh 1.10.2: an rx thread holds the routing lock in Gossip::link_states while
-    # its low-latency send blocks; zenoh issue #2581; measured here: 1 run in 9)
+    # its low-latency send blocks; zenoh issue #2581; seen here in 2 of 4 full test runs and 1 of
+    # 79 isolated 16-agent runs, docs/runtime.md)
     "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
     "transport": {
         "link": {"tx": {"lease": 1000}},
