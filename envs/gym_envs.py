@@ -6,7 +6,10 @@ Ids (all ``hswarm/`` namespace):
 ``hswarm/Pendulum-v0``            Box action ``u ∈ [−50, 50]``
 ``hswarm/DoubleIntegrator-v0``    Box action ``a ∈ [−1, 1]``
 ``hswarm/Bicycle-v0``             Box action ``(T, d) ∈ [−2, 2] × [−0.02, 0.02]``
+``hswarm/Chain-v0``               Box action ``u ∈ [−1, 1]^N`` (``n=N`` masses, default 4)
 ``hswarm/...Hypercube-v0``        ``Discrete(2^d)`` actions: a vertex of ``domain.code``
+``hswarm/ChainHypercube-v0``      ``MultiBinary(d)`` actions: the bit vector itself (d = 8N;
+                                  2^d does not fit a ``Discrete`` at N >= 8)
 ================================  ============================================================
 
 Every id has a numpy-batched ``vector_entry_point`` (:class:`DomainVectorEnv`), used by
@@ -48,7 +51,10 @@ ENV_IDS = {
     "hswarm/PendulumHypercube-v0": ("pendulum", True),
     "hswarm/DoubleIntegratorHypercube-v0": ("double_integrator", True),
     "hswarm/BicycleHypercube-v0": ("bicycle", True),
+    "hswarm/Chain-v0": ("chain", False),
+    "hswarm/ChainHypercube-v0": ("chain", "bits"),
 }
+HYPERCUBE = (False, True, "bits")  # Box; Discrete(2^d) vertex; MultiBinary(d) bit vector
 STARTS = ("test", "train")
 
 
@@ -62,7 +68,19 @@ def _obs_box(dom: BaseDomain) -> spaces.Box:
     return spaces.Box(-np.inf, np.inf, shape=(dom.state_dim,), dtype=np.float32)
 
 
-def _action_space(dom: BaseDomain, hypercube: bool) -> spaces.Space:
+def _check_hypercube(dom: BaseDomain, hypercube) -> bool | str:
+    if hypercube not in HYPERCUBE:
+        raise ValueError(f"hypercube={hypercube!r} is invalid: use False, True or 'bits'")
+    if hypercube is True and dom.code.wide:
+        raise ValueError(
+            f"{dom.name}: 2^{dom.code.d} vertices do not fit a Discrete action space: use "
+            "hypercube='bits' (MultiBinary(d) bit vectors)")
+    return hypercube
+
+
+def _action_space(dom: BaseDomain, hypercube) -> spaces.Space:
+    if hypercube == "bits":
+        return spaces.MultiBinary(dom.code.d)
     if hypercube:
         return spaces.Discrete(dom.code.n_actions)
     return spaces.Box(
@@ -75,11 +93,11 @@ class DomainEnv(gymnasium.Env):
 
     metadata: dict[str, Any] = {"render_modes": ["rgb_array", "ansi"], "render_fps": 10}
 
-    def __init__(self, domain: str | BaseDomain = "pendulum", *, hypercube: bool = False,
+    def __init__(self, domain: str | BaseDomain = "pendulum", *, hypercube: bool | str = False,
                  start: str = "test", max_steps: int | None = None,
                  render_mode: str | None = None, **domain_params) -> None:
         self.domain = make_domain(domain, **domain_params)
-        self.hypercube = bool(hypercube)
+        self.hypercube = _check_hypercube(self.domain, hypercube)
         self.start = parse_start(start)
         if max_steps is None:
             dom = self.domain
@@ -97,7 +115,8 @@ class DomainEnv(gymnasium.Env):
         self.observation_space = _obs_box(self.domain)
         self.action_space = _action_space(self.domain, self.hypercube)
         self._values = (
-            self.domain.code.all_values() if self.hypercube and self.domain.code.d <= 20 else None
+            self.domain.code.all_values() if self.hypercube is True and self.domain.code.d <= 20
+            else None
         )
         self._s = np.zeros(self.domain.state_dim)
         self._u: np.ndarray | None = None
@@ -131,6 +150,12 @@ class DomainEnv(gymnasium.Env):
         return self._s.astype(np.float32), {}
 
     def _decode(self, action) -> tuple[np.ndarray, dict]:
+        if self.hypercube == "bits":
+            b = np.asarray(action).reshape(-1)
+            if b.shape != (self.domain.code.d,) or not np.all((b == 0) | (b == 1)):
+                raise ValueError(f"action must be {self.domain.code.d} bits in {{0, 1}}, got "
+                                 f"shape {np.shape(action)}")
+            return self.domain.code.values_of(b.astype(np.uint8)), {"bits": b.astype(np.int8)}
         if self.hypercube:
             a = int(action)
             if not 0 <= a < self.domain.code.n_actions:
@@ -180,14 +205,14 @@ class DomainVectorEnv(VectorEnv):
     }
 
     def __init__(self, num_envs: int = 1, domain: str | BaseDomain = "pendulum", *,
-                 hypercube: bool = False, start: str = "test", max_steps: int | None = None,
+                 hypercube: bool | str = False, start: str = "test", max_steps: int | None = None,
                  render_mode: str | None = None, max_episode_steps: int | None = None,
                  **domain_params) -> None:
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs={num_envs!r} is invalid: need a positive integer")
         self.num_envs = int(num_envs)
         self.domain = make_domain(domain, **domain_params)
-        self.hypercube = bool(hypercube)
+        self.hypercube = _check_hypercube(self.domain, hypercube)
         self.start = parse_start(start)
         if max_steps is None:
             max_steps = max_episode_steps
@@ -201,7 +226,8 @@ class DomainVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._values = (
-            self.domain.code.all_values() if self.hypercube and self.domain.code.d <= 20 else None
+            self.domain.code.all_values() if self.hypercube is True and self.domain.code.d <= 20
+            else None
         )
         k = self.domain.state_dim
         self._S = np.zeros((self.num_envs, k))
@@ -231,7 +257,10 @@ class DomainVectorEnv(VectorEnv):
         return self._S.astype(np.float32), {}
 
     def step(self, actions):
-        if self.hypercube:
+        if self.hypercube == "bits":
+            b = np.asarray(actions).reshape(self.num_envs, self.domain.code.d)
+            U = self.domain.code.values_of(b.astype(np.uint8))
+        elif self.hypercube:
             a = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
             if a.min() < 0 or a.max() >= self.domain.code.n_actions:
                 raise ValueError(f"actions must be vertices in [0, {self.domain.code.n_actions})")

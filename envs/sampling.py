@@ -61,8 +61,13 @@ def random_episodes(domain, n_episodes: int, rng: np.random.Generator,
     for t in range(T):
         if ep.size == 0:
             break
-        a = rng.integers(0, code.n_actions, size=ep.size)  # uniform random vertex
-        S2, r, term = dom.step(S, values(a), rng=rng)
+        if code.wide:  # 2^d does not fit an int64: uniform random bits (= a uniform vertex)
+            bits = code.random_bits(rng, ep.size)
+            a, u = code.vertex_of(bits), code.values_of(bits)
+        else:
+            a = rng.integers(0, code.n_actions, size=ep.size)  # uniform random vertex
+            u = values(a)
+        S2, r, term = dom.step(S, u, rng=rng)
         parts.append((ep, np.full(ep.size, t), S, a, r, S2, term))
         if term.any():
             keep = ~term
@@ -71,7 +76,8 @@ def random_episodes(domain, n_episodes: int, rng: np.random.Generator,
             S = S2
     if not parts:
         k = dom.state_dim
-        return Samples(np.zeros((0, k)), np.zeros(0, int), np.zeros(0), np.zeros((0, k)),
+        return Samples(np.zeros((0, k)), np.zeros(0, object if code.wide else int),
+                       np.zeros(0), np.zeros((0, k)),
                        np.zeros(0, bool), code.n_actions)
     cols = [np.concatenate(c) for c in zip(*parts)]
     order = np.lexsort((cols[1], cols[0]))  # by episode, then time

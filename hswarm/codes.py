@@ -20,6 +20,12 @@ Conventions (used everywhere in hswarm, the wire protocol included):
   the top level, so every vertex decodes to a valid action (footnote 1).
 * ``repeat = k`` (odd) is the simplest redundant code of §4.5: each code bit is stored in ``k``
   dimensions and decoded by majority vote, so up to ``(k-1)/2`` wrong copies per bit are corrected.
+* *Wide* codes (``d > 62``, e.g. the chain's 8 bits per actuator, 2^128 actions at 16 actuators):
+  the bits and levels work as for any code (every decoding path goes bits → words → levels per
+  variable and never forms a vertex), but a vertex index no longer fits an int64.  There
+  :meth:`ActionCode.vertex_of` returns exact Python integers (a numpy ``object`` array) and
+  :meth:`ActionCode.bits_of` takes them back; nothing tabulates or enumerates the 2^d vertices
+  (:meth:`ActionCode.all_values` refuses above d = 24).  Codes with ``d <= 62`` are unchanged.
 
 Everything is vectorised over leading batch axes.
 """
@@ -32,6 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 
 CODES = ("binary", "gray")
+NARROW_D = 62  # the largest d whose vertex index fits an int64
+MAX_D = 4096  # the largest d accepted (a wide code: vertices as Python integers)
 
 
 def gray_encode(m: np.ndarray) -> np.ndarray:
@@ -141,11 +149,18 @@ class ActionCode:
         sizes = [v.dims for v in self.variables]
         self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         self.d = int(self.offsets[-1])
-        if self.d > 62:
-            raise ValueError(f"d={self.d} dimensions do not fit a 64-bit vertex index (max 62)")
-        self._weights = (1 << np.arange(self.d - 1, -1, -1, dtype=np.int64)).astype(np.int64)
+        if self.d > MAX_D:
+            raise ValueError(f"d={self.d} dimensions: at most {MAX_D} are supported")
+        # int64 vertex weights for narrow codes; wide codes (d > 62) use Python integers
+        self._weights = (None if self.wide else
+                         (1 << np.arange(self.d - 1, -1, -1, dtype=np.int64)).astype(np.int64))
 
     # ---------------------------------------------------------------- description
+    @property
+    def wide(self) -> bool:
+        """Whether a vertex index exceeds int64 (``d > 62``): vertices are Python integers."""
+        return self.d > NARROW_D
+
     @property
     def n_actions(self) -> int:
         """Number of hypercube vertices, ``2^d``."""
@@ -197,6 +212,8 @@ class ActionCode:
     # ---------------------------------------------------------------- vertex <-> bits
     def bits_of(self, vertex) -> np.ndarray:
         """Bit vectors ``(..., d)`` (uint8) of vertex indices ``(...)``; dim 0 is the top bit."""
+        if self.wide:
+            return self._wide_bits_of(vertex)
         v = np.asarray(vertex, dtype=np.int64)
         if v.size and (v.min() < 0 or v.max() >= self.n_actions):
             raise ValueError(f"vertex index out of range [0, {self.n_actions}) for d={self.d}")
@@ -204,9 +221,46 @@ class ActionCode:
         return ((v[..., None] >> shifts) & 1).astype(np.uint8)
 
     def vertex_of(self, bits) -> np.ndarray:
-        """Vertex indices ``(...)`` of bit vectors ``(..., d)``."""
+        """Vertex indices ``(...)`` of bit vectors ``(..., d)`` (wide codes: Python integers in
+        an ``object`` array)."""
         b = self._check_bits(bits)
+        if self.wide:
+            return self._wide_vertex_of(b)
         return b.astype(np.int64) @ self._weights
+
+    # wide codes: the vertex in 31-bit chunks (int64 arithmetic), joined as Python integers
+    _CHUNK = 31
+
+    def _wide_vertex_of(self, b: np.ndarray) -> np.ndarray:
+        d, c = self.d, self._CHUNK
+        out = np.zeros(b.shape[:-1], dtype=object)
+        for lo in range(0, d, c):  # chunk [lo, hi) holds bits d-1-lo .. d-hi of the vertex
+            hi = min(lo + c, d)
+            w = 1 << np.arange(hi - lo - 1, -1, -1, dtype=np.int64)
+            part = (b[..., lo:hi].astype(np.int64) @ w).astype(object)
+            out = out * (1 << (hi - lo)) + part
+        out = np.asarray(out, dtype=object)
+        return out if out.ndim else out.item()
+
+    def _wide_bits_of(self, vertex) -> np.ndarray:
+        v = np.asarray(vertex, dtype=object)
+        flat = v.reshape(-1)
+        if flat.size and any(not isinstance(x, int | np.integer) or not 0 <= int(x) < (
+                1 << self.d) for x in flat):
+            raise ValueError(f"vertex index out of range [0, 2^{self.d}) for d={self.d}")
+        d, c = self.d, self._CHUNK
+        out = np.empty(v.shape + (d,), dtype=np.uint8)
+        for lo in range(0, d, c):
+            hi = min(lo + c, d)
+            mask = (1 << (hi - lo)) - 1
+            part = np.array([(int(x) >> (d - hi)) & mask for x in flat], dtype=np.int64)
+            shifts = np.arange(hi - lo - 1, -1, -1, dtype=np.int64)
+            out[..., lo:hi] = ((part[:, None] >> shifts) & 1).reshape(v.shape + (hi - lo,))
+        return out
+
+    def random_bits(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` uniformly random bit vectors ``(n, d)`` uint8 (uniform over the vertices)."""
+        return rng.integers(0, 2, size=(int(n), self.d), dtype=np.uint8)
 
     def _check_bits(self, bits) -> np.ndarray:
         b = np.asarray(bits)

@@ -1,7 +1,8 @@
 """Batches of (s, a, r, s', done) transition samples (paper §2.3).
 
 The action is stored as a hypercube vertex index of an :class:`~hswarm.codes.ActionCode`
-(``0 <= a < 2^d``).  ``done[i]`` marks a terminal transition: the ALPs do not bootstrap from
+(``0 <= a < 2^d``): int64, or for a wide code (``d > 62``) exact Python integers in an
+``object`` array (saved as decimal strings).  ``done[i]`` marks a terminal transition: the ALPs do not bootstrap from
 ``s2[i]``.
 """
 
@@ -45,10 +46,18 @@ class Samples:
         for name, arr in (("a", a), ("r", r), ("done", done)):
             if arr.shape != (n,):
                 raise ValueError(f"{name} must be shaped ({n},) like s, got {arr.shape}")
-        if not np.issubdtype(a.dtype, np.integer):
-            if a.size and not np.all(np.asarray(a, dtype=float) == np.rint(a)):
-                raise ValueError("a must hold integer vertex indices")
-        a = a.astype(np.int64)
+        if a.dtype == object or a.dtype.kind == "U":  # a wide code's vertices: Python integers
+            try:
+                a = np.array([int(x) for x in a], dtype=object).reshape(a.shape)
+            except (TypeError, ValueError):
+                raise ValueError("a must hold integer vertex indices") from None
+            if a.size and max(a) <= np.iinfo(np.int64).max:
+                a = a.astype(np.int64)
+        else:
+            if not np.issubdtype(a.dtype, np.integer):
+                if a.size and not np.all(np.asarray(a, dtype=float) == np.rint(a)):
+                    raise ValueError("a must hold integer vertex indices")
+            a = a.astype(np.int64)
         if done.dtype != bool:
             if done.size and not np.all((done == 0) | (done == 1)):
                 raise ValueError("done must hold booleans (or 0/1)")
@@ -111,11 +120,12 @@ class Samples:
             path,
             format=SAMPLES_FORMAT,
             s=self.s,
-            a=self.a,
+            a=self.a.astype(str) if self.a.dtype == object else self.a,
             r=self.r,
             s2=self.s2,
             done=self.done,
-            n_actions=-1 if self.n_actions is None else self.n_actions,
+            n_actions=(-1 if self.n_actions is None else self.n_actions
+                       if self.n_actions < 2**63 else str(self.n_actions)),
         )
         return path if path.suffix == ".npz" else path.with_name(path.name + ".npz")
 
@@ -127,7 +137,7 @@ class Samples:
                 if not hasattr(z, "files"):  # a plain .npy array, not an archive
                     raise KeyError("one array, no 'format'")
                 fmt = int(z["format"])
-                na = int(z["n_actions"])
+                na = int(str(z["n_actions"]))
                 arrays = [z[k] for k in ("s", "a", "r", "s2", "done")]
         except (KeyError, OSError, EOFError, ValueError) as exc:  # ValueError: pickled/garbage
             raise ValueError(f"{path}: not an hswarm samples file ({exc})") from None
