@@ -232,16 +232,40 @@ def count_agent_to_agent(reports: dict[str, dict], swarm: str, states_sent: int,
 
 
 def zenoh_args_for_agents(zenoh_config: str | None, cfg: list[str] | None,
-                          connect: list[str] | None, endpoint: str | None) -> list[str]:
-    """The Zenoh options the agent processes get (same file; connect to the plant)."""
+                          connect: list[str] | None, endpoint: str | None,
+                          planes: list[str] | None = None) -> list[str]:
+    """The Zenoh options the agent processes get (same file; connect to the plant, or to every
+    plane)."""
     out: list[str] = []
     if zenoh_config:
         out += ["--zenoh-config", zenoh_config]
     for c in cfg or []:
         out += ["--cfg", c]
+    if planes:
+        for p in planes:
+            out += ["--plane", p]
+        return out
     for c in connect or ([endpoint] if endpoint else []):
         out += ["--connect", c]
     return out
+
+
+def start_routers(cmds: dict[str, list[str]], workdir: Path,
+                  env_extra: dict[str, str] | None = None, timeout: float = 30.0
+                  ) -> dict[str, subprocess.Popen]:
+    """Start ``hswarm router`` processes (argv with ``--ready-file``) and wait until each has
+    written its ready file; :class:`LaunchError` with its output if one exits or times out."""
+    procs = start(cmds, workdir, env_extra=env_extra)
+    end = time.monotonic() + timeout
+    for name, cmd in cmds.items():
+        ready = Path(cmd[cmd.index("--ready-file") + 1])
+        while not ready.exists():
+            if procs[name].poll() is not None or time.monotonic() > end:
+                stop_agents(procs)
+                raise LaunchError(f"{name} did not start (exit {procs[name].poll()}):\n"
+                                  + _tail(workdir / f"{name}.log"))
+            time.sleep(0.02)
+    return procs
 
 
 # ====================================================================== faults
@@ -312,9 +336,13 @@ class FaultPlan:
     """Applies faults at their steps from the plant's ``on_step`` hook and records them."""
 
     def __init__(self, faults: list[Fault], cmds: dict[str, list[str]], workdir: Path,
-                 env_extra: dict[str, str] | None = None):
+                 env_extra: dict[str, str] | None = None,
+                 others: dict[str, subprocess.Popen] | None = None):
+        """``others``: processes that are not deciders (the routers of ``hswarm run
+        --routers``), killed, frozen and restarted by name like agents; their argv in ``cmds``."""
         self.pending = sorted((f for f in faults if f.at_step), key=lambda f: f.step)
         self.cmds, self.workdir, self.env_extra = cmds, workdir, env_extra
+        self.others = others if others is not None else {}
         # the run-wide ones are in the processes' argv (drop, delay) or the plant (flip)
         self.applied: list[dict] = [{"fault": str(f), "step": 0} for f in faults
                                     if not f.at_step]
@@ -324,7 +352,8 @@ class FaultPlan:
     def __call__(self, plant: Plant, procs: dict[str, subprocess.Popen]) -> None:
         while self.pending and plant.steps >= self.pending[0].step:
             f = self.pending.pop(0)
-            p = procs.get(f.agent)
+            pool = procs if f.agent in procs else self.others
+            p = pool.get(f.agent)
             note = {"fault": str(f), "step": plant.steps}
             if p is None:
                 note["error"] = f"no process {f.agent}"
@@ -343,10 +372,10 @@ class FaultPlan:
                 with contextlib.suppress(ProcessLookupError):
                     p.kill()
                 p.wait(timeout=10)
-                procs.update(start({f.agent: self.cmds[f.agent]}, self.workdir,
-                                   log_suffix=f".restart{len(self.applied)}",
-                                   env_extra=self.env_extra))
-            if f.kind in ("kill", "restart") and p is not None:
+                pool.update(start({f.agent: self.cmds[f.agent]}, self.workdir,
+                                  log_suffix=f".restart{len(self.applied)}",
+                                  env_extra=self.env_extra))
+            if f.kind in ("kill", "restart") and p is not None and pool is procs:
                 self.killed.add(f.agent)
             self.applied.append(note)
             if plant.fault_step is None:
@@ -364,6 +393,21 @@ def _resume(pid: int) -> None:
 
 
 # ====================================================================== the orchestrator
+def check_endpoints(routers: int, planes: list[str] | None, listen: list[str] | None,
+                    connect: list[str] | None) -> None:
+    """``--routers`` and ``--plane`` against the other endpoint options (``ValueError``)."""
+    if not 0 <= routers <= 4:
+        raise ValueError(f"--routers {routers}: use 0 (the plant listens) to 4")
+    if routers and (planes or listen or connect):
+        raise ValueError("--routers starts the routers and sets every endpoint: drop "
+                         "--plane/--listen/--connect")
+    if planes and (listen or connect):
+        raise ValueError("--plane sets each plane's endpoint: drop --listen/--connect")
+    if planes and len(planes) < 2:
+        raise ValueError("--plane given once: redundant planes need two or more (one endpoint "
+                         "is --connect)")
+
+
 def check_mode(mode: str, zenoh_config: str | None, connect: list[str] | None,
                replicas: int = 1) -> None:
     """What the coordination modes other than ``h`` do not support (``ValueError``)."""
@@ -411,6 +455,8 @@ def run(
     explore: float = 0.0,
     auth: bool | None = None,
     say: Callable[[str], None] | None = None,
+    planes: list[str] | None = None,
+    routers: int = 0,
 ) -> dict:
     """Run a whole swarm of ``mode`` (plant here, deciders as processes); return the summary.
 
@@ -431,20 +477,33 @@ def run(
     per-run secret — every process of the run authenticates with it (Zenoh user/password) and
     requires it of its peers, so another local process cannot join; the children get it through
     their environment, never their command line.  The summary says which (``authentication``).
+    ``planes``: redundant planes (``--plane``; :mod:`agents.bus`), one session per endpoint in
+    every process; ``routers``: start that many ``hswarm router`` processes on loopback
+    (``router0`` ...; faults can kill, freeze and restart them by name) with every process their
+    client -- two or more are redundant planes, so a router's loss changes only counters.
     """
     deciders.check_policy(policy, mode)
-    check_mode(mode, zenoh_config, connect, replicas)
+    check_mode(mode, zenoh_config, connect or planes or ([] if not routers else ["router"]),
+               replicas)
+    check_endpoints(routers, planes, listen, connect)
+    own_auth = any("transport/auth" in c for c in cfg or [])
+    if auth is None:  # our own star or routers: a per-run secret; someone else's: their config
+        auth = not (zenoh_config or connect or planes or own_auth)
+    router_eps = [f"tcp/127.0.0.1:{session.free_port()}" for _ in range(routers)]
+    if routers:  # every process is a client of every router
+        cfg = [*(cfg or []), 'mode:"client"']
+        if routers == 1:
+            connect = router_eps
+        else:
+            planes = router_eps
     endpoint = None
-    if not zenoh_config and not listen and not connect:
+    if not zenoh_config and not listen and not connect and not planes:
         endpoint = f"tcp/127.0.0.1:{session.free_port()}"
         listen = [endpoint]
     elif listen:
         endpoint = listen[0].replace("0.0.0.0", "127.0.0.1")
     if mode != "h" and not (endpoint or "").startswith("tcp/127.0.0.1:"):
         raise ValueError(f"--listen {endpoint}: coordination runs use tcp/127.0.0.1:PORT")
-    own_auth = any("transport/auth" in c for c in cfg or [])
-    if auth is None:
-        auth = not (zenoh_config or connect or own_auth)
     tmp = None
     if workdir is None:
         tmp = tempfile.TemporaryDirectory(prefix=f"hswarm-{mode}-")
@@ -461,13 +520,23 @@ def run(
             fh.write(f"{session.RUN_USER}:{secret}\n")
         plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
         env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
-    conf = session.make_config("plant", zenoh_config, listen, connect, plant_cfg)
-    if endpoint is None:
-        eps = session.endpoints(conf, "listen")
-        endpoint = eps[0].replace("0.0.0.0", "127.0.0.1") if eps else None
+    if planes:
+        confs = session.plane_configs("plant", list(planes), zenoh_config, plant_cfg)
+    else:
+        confs = [session.make_config("plant", zenoh_config, listen, connect, plant_cfg)]
+        if endpoint is None:
+            eps = session.endpoints(confs[0], "listen")
+            endpoint = eps[0].replace("0.0.0.0", "127.0.0.1") if eps else None
+    router_cmds = {f"router{r}": [sys.executable, "-m", "hswarm.cli", "router", "--listen", ep,
+                                  "--ready-file", str(workdir / f"router{r}.ready")]
+                   for r, ep in enumerate(router_eps)}
+    router_procs: dict[str, subprocess.Popen] = {}
     try:
-        z = session.open_session(conf)
-    except session.ConfigError:
+        if router_cmds:
+            router_procs = start_routers(router_cmds, workdir, env_extra)
+        z = session.open_bus(confs)
+    except (session.ConfigError, LaunchError):
+        stop_agents(router_procs)
         if users is not None:
             users.unlink(missing_ok=True)
         if tmp is not None:
@@ -486,17 +555,24 @@ def run(
             deciders.chain_order(plant.groups, policy.d)
         n_steps = int(steps or plant.domain.test_max_steps)
         cmds = commands(mode, swarm, plant.groups,
-                        zenoh_args_for_agents(zenoh_config, cfg, connect, endpoint), workdir,
+                        zenoh_args_for_agents(zenoh_config, cfg, connect, endpoint, planes),
+                        workdir,
                         plant.policy_id, policy.d, echo=echo,
                         extra=[*(agent_args or []),
                                *(["--explore", f"{explore:g}"] if explore else []),
                                *(["--seed", str(int(seed))]
                                  if (explore or faults) and mode != "sequential" else [])],
                         copies=plant.copies if plant.policy_kind == "h-ensemble" else None)
-        unknown = sorted({f.agent for f in faults or [] if f.agent} - set(cmds))
+        unknown = sorted({f.agent for f in faults or [] if f.agent} - set(cmds)
+                         - set(router_cmds))
         if unknown:
             raise ValueError(f"--fault names {unknown}, which this run does not start: the "
-                             f"processes are {sorted(cmds)}")
+                             f"processes are {sorted([*cmds, *router_cmds])}")
+        bad = sorted({str(f) for f in faults or [] if f.agent in router_cmds
+                      and not f.at_step})
+        if bad:
+            raise ValueError(f"--fault {', '.join(bad)}: a router can be killed, frozen or "
+                             "restarted at a step, not given drop or delay")
         for f in faults or []:
             if f.kind == "drop":
                 cmds[f.agent] += ["--drop", f"{f.p:g}"]
@@ -506,7 +582,8 @@ def run(
                 plant.flip_p = f.p
             if not f.at_step:
                 plant.fault_step = 0
-        plan = FaultPlan(list(faults or []), cmds, workdir, env_extra)
+        plan = FaultPlan(list(faults or []), {**cmds, **router_cmds}, workdir, env_extra,
+                         others=router_procs)
         if swap is not None:
             new_policy, swap_step = swap
             announce_at = max(1, int(swap_step) - plant.swap_lead)
@@ -560,6 +637,7 @@ def run(
             plan.close()
         codes = stop_agents(procs) if procs else {}
         close_plant(plant, z)
+        router_codes = stop_agents(router_procs) if router_procs else {}
         if users is not None:  # the secret does not outlive the run
             users.unlink(missing_ok=True)
         reports = read_reports(workdir, procs)
@@ -586,6 +664,8 @@ def run(
         agent_to_agent_messages=a2a,
         agent_to_agent_unknown=a2a_unknown,
         faults=plan.applied if plan is not None else [],
+        routers={"started": len(router_cmds), "endpoints": router_eps,
+                 "exit_codes": router_codes} if router_cmds else None,
         authentication=("per-run secret" if auth else
                         "from the configuration" if (own_auth or zenoh_config) else "none"),
         interrupted=interrupted,
@@ -646,6 +726,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="do not give this run a per-run secret (by default, on the embedded loopback star, "
         "every process authenticates with one, so no other local process can join)",
     )
+    parser.add_argument(
+        "--routers", type=int, default=0, metavar="N",
+        help="start N hswarm router processes on loopback (router0, ...) and make every process "
+        "their client; N >= 2: redundant planes (every process holds a session to each, "
+        "agents/bus.py), so --fault kill:router0@STEP changes only counters")
     add_run_arguments(parser)
     session.add_arguments(parser)
 
@@ -676,7 +761,9 @@ def main(args: argparse.Namespace, train: Callable[[str], object] | None = None)
     try:
         groups = parse_groups(args.groups, args.agents)
         faults = [parse_fault(f) for f in args.fault]
-        check_mode(mode, args.zenoh_config, args.connect, args.replicas)  # before any training
+        check_mode(mode, args.zenoh_config, args.connect or args.plane or
+                   (["router"] if args.routers else None), args.replicas)  # before training
+        check_endpoints(args.routers, args.plane, args.listen, args.connect)
         session.make_config("plant", args.zenoh_config, args.listen, args.connect,
                             [c.replace(WHO, "plant") for c in args.cfg or []])
         if args.ensemble is not None and not 2 <= args.ensemble <= 9:
@@ -705,7 +792,7 @@ def main(args: argparse.Namespace, train: Callable[[str], object] | None = None)
             swap = (load_policy(args.swap_policy), args.swap_at)
         replicas = replicas_for(policy, args.replicas)
         if replicas != args.replicas:  # an ensemble's K copies
-            check_mode(mode, args.zenoh_config, args.connect, replicas)
+            check_mode(mode, args.zenoh_config, args.connect or args.plane, replicas)
     except (PolicyError, session.ConfigError, PlantError, ValueError) as exc:
         print(f"hswarm run: {exc}", file=sys.stderr)
         return 2
@@ -720,7 +807,7 @@ def main(args: argparse.Namespace, train: Callable[[str], object] | None = None)
             cfg=args.cfg, progress=progress, say=lambda m: print(m, flush=True),
             replicas=replicas, gather=args.gather, fallback=args.fallback, faults=faults,
             swap=swap, record=args.record, explore=args.explore,
-            auth=False if args.no_auth else None,
+            auth=False if args.no_auth else None, planes=args.plane, routers=args.routers,
         )
     except (PlantError, LaunchError, session.ConfigError, ValueError) as exc:
         print(f"hswarm run: {exc}", file=sys.stderr)

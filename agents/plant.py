@@ -56,6 +56,7 @@ import numpy as np
 import zenoh
 
 from agents import session, wire
+from agents.bus import bus_report
 from envs.swarm import SwarmEnv, parallel_env
 from hswarm.artifact import PolicyError, load_policy, policy_from_bytes, policy_kind
 from hswarm.samples import Samples
@@ -1062,6 +1063,9 @@ class Plant:
             "old_policy_bits": self.old_policy_bits,
             "recorded": None if self._rec is None else len(self._rec["a"]),
             "mixed_steps": self.mixed_steps,
+            # redundant planes (--plane): receipts per plane, second copies discarded, and
+            # each plane losing / regaining its tokens (None: one session)
+            "bus": bus_report(self.z),
         }
 
     def close(self) -> None:
@@ -1265,18 +1269,19 @@ def main(args: argparse.Namespace) -> int:
     z = plant = None
     try:
         policy = load_policy(args.policy)
-        conf = session.config_from_args(args, "plant")
+        confs = session.configs_from_args(args, "plant")
         groups = parse_groups(args.groups, args.agents)
         replicas = replicas_for(policy, args.replicas)
         signal.signal(signal.SIGTERM, _on_signal)
-        z = session.open_session(conf)
+        z = session.open_bus(confs)
         plant = Plant(
             z, args.swarm, args.domain, policy, groups,
             deadline_ms=args.deadline_ms, realtime=args.realtime, seed=args.seed,
             replicas=replicas, gather=args.gather, fallback=args.fallback,
         )
         steps = args.steps or plant.domain.test_max_steps
-        where = ", ".join(session.endpoints(conf, "listen") + session.endpoints(conf, "connect"))
+        where = " | ".join(", ".join([*session.endpoints(c, "listen"),
+                                      *session.endpoints(c, "connect")]) for c in confs)
         print(
             f"plant {args.swarm}: {args.domain}, {len(plant.agents)} agents "
             f"{[list(g) for g in plant.groups.values()]}, {plant.policy_kind} "

@@ -42,7 +42,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-from agents import deciders, session, wire
+from agents import bus, deciders, session, wire
 from hswarm.artifact import MAX_ARTIFACT_BYTES, PolicyError, load_policy, policy_from_bytes
 
 log = logging.getLogger("hswarm.agent")
@@ -671,7 +671,7 @@ def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> 
     drops = wire.DropCounter(log)
     rc, z, t_start = 0, None, time.time()
     try:
-        z = session.open_session(conf)
+        z = session.open_bus(conf)
         rc = body(z, received, published, drops)
     except (_Stop, KeyboardInterrupt):
         report["stopped_by"] = "signal"
@@ -683,6 +683,8 @@ def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> 
         SIGNALS.raise_now = False  # a second signal must not cut the close and the report
         if z is not None:  # bounded: a wedged runtime must not cost the report below
             session.close_within([z.close], what=f"{label}'s Zenoh session")
+    if (planes := bus.bus_report(z)) is not None:
+        report["bus"] = planes
     report.update(
         received=dict(received),
         published=dict(published),
@@ -798,7 +800,7 @@ def main(args: argparse.Namespace) -> int:
     )
     try:
         swarm, name, speakers = _parse(args)
-        conf = session.config_from_args(args, "agent", user=session.RUN_USER)
+        conf = session.configs_from_args(args, "agent", user=session.RUN_USER)
         if not 0 <= args.explore <= 1:
             raise ValueError(f"--explore {args.explore:g}: need a probability in [0, 1]")
         if not 0 <= args.drop <= 1 or not 0 <= args.delay_ms <= 60_000:

@@ -67,7 +67,8 @@ def main(args: argparse.Namespace) -> int:
             print(f"wrote demo credentials {args.credentials} (change the passwords)")
         return 0
     try:
-        conf = session.config_from_args(args, "router")
+        # with hswarm run --routers, the run's secret (from the environment) is required here too
+        conf = session.config_from_args(args, "router", user=session.RUN_USER)
         mode = json.loads(conf.get_json("mode"))
         if mode != "router":
             raise session.ConfigError(

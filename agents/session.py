@@ -31,6 +31,8 @@ from pathlib import Path
 
 import zenoh
 
+from agents.bus import Bus
+
 log = logging.getLogger("hswarm.session")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7460"
@@ -91,6 +93,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="append",
         metavar="ENDPOINT",
         help="endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable; overrides the config)",
+    )
+    g.add_argument(
+        "--plane",
+        action="append",
+        metavar="ENDPOINT",
+        help="a redundant plane: one Zenoh session per --plane (give two or more), each "
+        "meeting the others at ENDPOINT only -- an independent router's (client mode), or, in "
+        "peer mode, the plant's listener; every message goes on every plane and second copies "
+        "are discarded, so losing a plane changes nothing but its counters (agents/bus.py)",
     )
     g.add_argument(
         "--cfg",
@@ -177,6 +188,33 @@ def make_config(
     return conf
 
 
+def plane_configs(
+    role: str,
+    planes: list[str],
+    zenoh_config: str | None = None,
+    cfg: list[str] | None = None,
+) -> list[zenoh.Config]:
+    """One configuration per redundant plane (``--plane``): the file or the default, with the
+    plane's endpoint as the only one -- listened on by a peer-mode listener (the plant on the
+    loopback star), connected to by everyone else (clients of the plane's router, agents)."""
+    if role == "router":
+        raise ConfigError("a router is one plane: start one router per plane, without --plane")
+    if len(planes) < 2:
+        raise ConfigError(f"--plane given {len(planes)} time(s): redundant planes need two or "
+                          "more (one endpoint is --connect)")
+    if len(set(planes)) != len(planes):
+        raise ConfigError(f"--plane endpoints repeat ({', '.join(planes)}): each plane needs its "
+                          "own router or listener")
+    out = []
+    for ep in planes:
+        probe = make_config(role, zenoh_config, [], [], cfg)
+        mode = json.loads(probe.get_json("mode")) or "peer"
+        listens = mode == "peer" and LISTENS.get(role, False)
+        out.append(make_config(role, zenoh_config, [ep] if listens else [],
+                               [] if listens else [ep], cfg))
+    return out
+
+
 def config_from_args(args: argparse.Namespace, role: str, user: str | None = None
                      ) -> zenoh.Config:
     """:func:`make_config` from the options added by :func:`add_arguments`; with ``user``, the
@@ -212,6 +250,38 @@ def run_secret_cfg(user: str, secret: str | None = None, dictionary: str | None 
     if dictionary:
         out.append(f"transport/auth/usrpwd/dictionary_file:{json.dumps(dictionary)}")
     return out
+
+
+def configs_from_args(args: argparse.Namespace, role: str, user: str | None = None
+                      ) -> list[zenoh.Config]:
+    """The configurations of a process: one (:func:`config_from_args`), or one per ``--plane``
+    (:func:`plane_configs`; ``--listen``/``--connect`` cannot be combined with it)."""
+    planes = getattr(args, "plane", None)
+    if not planes:
+        return [config_from_args(args, role, user)]
+    if getattr(args, "listen", None) or getattr(args, "connect", None):
+        raise ConfigError("--plane sets each plane's endpoint: drop --listen/--connect")
+    return plane_configs(role, list(planes), getattr(args, "zenoh_config", None),
+                         [*(getattr(args, "cfg", None) or []),
+                          *(run_secret_cfg(user) if user else [])])
+
+
+def open_bus(confs: list[zenoh.Config]):
+    """A session for one configuration, an :class:`agents.bus.Bus` over one session per
+    configuration for several (redundant planes); every plane must open."""
+    if len(confs) == 1:
+        return open_session(confs[0])
+    opened: list[zenoh.Session] = []
+    try:
+        for i, c in enumerate(confs):
+            try:
+                opened.append(open_session(c))
+            except ConfigError as exc:
+                raise ConfigError(f"plane {i}: {exc}") from None
+    except ConfigError:
+        close_within([s.close for s in opened], what="the opened planes")
+        raise
+    return Bus(opened)
 
 
 def open_session(conf: zenoh.Config) -> zenoh.Session:
