@@ -444,7 +444,7 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
         plant_args: list[str] | None = None, observe: bool = False, plant_nice: int = 0,
         client_cfg: list[str] | None = None, router_cfg: list[str] | None = None,
         link_routers: bool = True, dirs: dict[str, Path] | None = None,
-        start_routers: bool = True, say=None) -> dict:
+        start_routers: bool = True, planes: bool | None = None, say=None) -> dict:
     """Run a swarm across ``cluster`` (which must be up): routers, plant, agents round-robin
     over the agent hosts, all over mutual TLS; return the plant's summary with the fields
     ``hswarm run`` adds (agent reports, ``agent_to_agent_messages`` ...) and the cluster's
@@ -456,7 +456,11 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
     ``CLOCK_MONOTONIC`` like ``fault_log``'s ``t``).  Every process is stopped before it
     returns.  ``plant_nice``: run the plant at this nice value (e.g. -10: a controller's loop
     ahead of the machine's other work; the agents keep the default).  ``dirs`` and
-    ``start_routers=False``: several swarms on one running router set (:func:`run_swarms`)."""
+    ``start_routers=False``: several swarms on one running router set (:func:`run_swarms`).
+    ``planes`` (default: with two routers): every process holds a session to each router
+    (``--plane``, :mod:`agents.bus`) and the routers are not linked -- two independent planes,
+    so losing a router changes only counters; ``planes=False``: the clients' Zenoh failover
+    between two linked routers (one session at a time)."""
     say = say or (lambda s: None)
     policy = load_policy(policy_file)
     groups = split_groups(policy.d, agents)
@@ -466,6 +470,10 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
     work = Path(workdir or own.name)
     hswarm = [sys.executable, "-m", "hswarm.cli"]
     nr = len(cluster.routers)
+    planes = nr >= 2 if planes is None else bool(planes)
+    if planes and nr < 2:
+        raise ClusterError("planes need two routers: build the cluster with --routers 2")
+    link_routers = link_routers and not planes  # planes stay independent
     tag = "" if swarm == "demo" else f"{swarm}."  # process keys of this run in cluster.procs
     mine: set[str] = set()
     try:
@@ -485,7 +493,7 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
                        work / f"router{r}.log")
         zargs = ["--zenoh-config", str(CLIENT_CONFIG)]
         for ep in router_endpoints(nr):
-            zargs += ["--connect", ep]
+            zargs += ["--plane" if planes else "--connect", ep]
         for item in client_cfg or []:
             zargs += ["--cfg", item]
         pj = work / "plant.json"
@@ -556,7 +564,8 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
             interrupted=False, plant_exit_code=rc,
             startup_s=round((watch.marks.get(500, t_start) - t_start) - 5.0, 3)
             if realtime and 500 in watch.marks else None,
-            cluster={"name": cluster.name, "routers": nr, "agent_hosts": len(cluster.hosts),
+            cluster={"name": cluster.name, "routers": nr, "planes": planes,
+                     "agent_hosts": len(cluster.hosts),
                      "placement": placement, "endpoints": router_endpoints(nr),
                      "router_config": str(ROUTER_CONFIG.relative_to(ROOT)),
                      "client_config": str(CLIENT_CONFIG.relative_to(ROOT))},
@@ -573,7 +582,8 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
 
 
 def run_swarms(cluster: Cluster, policy_file: str, swarms: list[str], *, agents: int = 16,
-               steps: int = 3000, workdir: Path | None = None) -> list[dict]:
+               steps: int = 3000, workdir: Path | None = None, planes: bool | None = None
+               ) -> list[dict]:
     """Several swarms at once through the same router(s) (one plant each, ``agents`` agents
     each, the same hosts): a router carrying ``len(swarms) * agents`` agents.  The router's
     access control is :func:`agents.secure.mtls_router_dict` for each swarm, merged."""
@@ -584,6 +594,7 @@ def run_swarms(cluster: Cluster, policy_file: str, swarms: list[str], *, agents:
     work = Path(workdir or own.name)
     names = [f"agent_{i}" for i in range(agents)]
     nr = len(cluster.routers)
+    planes = nr >= 2 if planes is None else bool(planes)
     try:
         dirs = tls_dirs(work, ["plant", *names], nr)
         merged = None
@@ -609,7 +620,7 @@ def run_swarms(cluster: Cluster, policy_file: str, swarms: list[str], *, agents:
         for r, rns in enumerate(cluster.routers):
             argv = [*hswarm, "router", "--zenoh-config", str(config), "--ready-file",
                     str(work / f"router{r}.ready")]
-            if r > 0:
+            if r > 0 and not planes:
                 argv += ["--connect", router_endpoints(1)[0]]
             cluster.start(f"router{r}", rns, argv, dirs[f"router{r}"], work / f"router{r}.log")
         for r in range(nr):
@@ -621,7 +632,7 @@ def run_swarms(cluster: Cluster, policy_file: str, swarms: list[str], *, agents:
             try:
                 (work / sw).mkdir(exist_ok=True)
                 out[sw] = run(cluster, policy_file, agents=agents, steps=steps, swarm=sw,
-                              workdir=work / sw, dirs=dirs, start_routers=False)
+                              workdir=work / sw, dirs=dirs, start_routers=False, planes=planes)
             except BaseException as exc:  # noqa: BLE001 (reported below)
                 out[sw] = exc
 
@@ -691,7 +702,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "TLS, tear down")
     parser.add_argument("--name", help="cluster name (namespace prefix; default random)")
     parser.add_argument("--agent-hosts", type=int, default=4, help="agent host namespaces")
-    parser.add_argument("--routers", type=int, default=1, help="1 or 2 routers")
+    parser.add_argument("--routers", type=int, default=1,
+                        help="1 or 2 routers; with 2, every process holds a session to each "
+                        "(redundant planes, --plane) unless --failover")
+    parser.add_argument("--failover", action="store_true",
+                        help="run: with 2 routers, link them and let each client fail over "
+                        "between them (Zenoh's one session at a time) instead of planes")
     parser.add_argument("--policy", help="run: the policy file the plant serves")
     parser.add_argument("--agents", type=int, default=16, help="run: agents")
     parser.add_argument("--steps", type=int, default=3000, help="run: steps")
@@ -761,6 +777,7 @@ def main(args: argparse.Namespace) -> int:
             c.up()
             s = run(c, args.policy, agents=args.agents, steps=args.steps,
                     realtime=args.realtime, deadline_ms=args.deadline_ms,
+                    planes=False if args.failover else None,
                     workdir=Path(args.workdir) if args.workdir else None,
                     say=lambda m: print(m, flush=True))
         finally:
@@ -809,8 +826,26 @@ def _restart_router(r: int):
     return go
 
 
-#: name -> (routers, faults before the run, (step, action) during it, replicas)
-SCENARIOS: dict[str, tuple[int, list, list, int]] = {
+def _freeze_router(r: int, ms: float):
+    """SIGSTOP router ``r`` and SIGCONT it ``ms`` later (a stalled router: its TCP links stay
+    open, nothing moves through it)."""
+    def go(c: Cluster) -> None:
+        pid = c.procs[f"router{r}"].pid
+        os.kill(pid, signal.SIGSTOP)
+        t = threading.Timer(ms / 1e3, lambda: os.kill(pid, signal.SIGCONT))
+        t.daemon = True
+        t.start()
+    return go
+
+
+def _kill(who: str):
+    return lambda c: c.kill(who)
+
+
+#: name -> (routers, faults before the run, (step, action) during it, replicas[, run kwargs]);
+#: with two routers every process holds a session to each (planes) unless
+#: ``{"planes": False}`` (Zenoh's client failover between two linked routers)
+SCENARIOS: dict[str, tuple] = {
     "baseline": (1, [], [], 1),
     "loss-1%": (1, [Action("loss 1% all agent hosts", _all_hosts(lambda c, h: c.loss(h, 1)))],
                 [], 1),
@@ -829,11 +864,20 @@ SCENARIOS: dict[str, tuple[int, list, list, int]] = {
     "router-restart": (1, [], [(1000, Action("kill router0", lambda c: c.kill("router0"))),
                                (1050, Action("restart router0", _restart_router(0)))], 1),
     "2-routers": (2, [], [], 1),
-    "2-routers-kill-r0": (2, [], [(1000, Action("kill router0", lambda c: c.kill("router0"))),
+    "2-routers-kill-r0": (2, [], [(1000, Action("kill router0", _kill("router0"))),
                                   (2000, Action("restart router0", _restart_router(0)))], 1),
+    "2-routers-kill-each": (2, [], [(1000, Action("kill router0", _kill("router0"))),
+                                    (1200, Action("restart router0", _restart_router(0))),
+                                    (2000, Action("kill router1", _kill("router1")))], 1),
+    "2-routers-freeze-r0-2s": (2, [], [
+        (1000, Action("freeze router0 for 2 s (SIGSTOP)", _freeze_router(0, 2000)))], 1),
     "2-routers-cut-h0-r0": (2, [], [
         (1000, Action("cut h0's link to router0", lambda c: c.cut(c.hosts[0], ["e0"]))),
         (1200, Action("heal h0", lambda c: c.heal(c.hosts[0])))], 1),
+    "2-routers-failover-kill-r0": (2, [], [(1000, Action("kill router0", _kill("router0"))),
+                                           (2000, Action("restart router0",
+                                                         _restart_router(0)))], 1,
+                                   {"planes": False}),
 }
 
 
@@ -846,15 +890,21 @@ def drill_row(name: str, s: dict) -> dict:
     """One row of the fault table from a run's summary.  ``recovery_s``: from the end of the
     fault (the last action: heal, restart) to the last token of an agent that died during it
     coming back (the observer's clock); 0 when nobody died, ``None`` when someone never came
-    back or the run ended (the bicycle fell) before the fault did."""
+    back or the run ended (the bicycle fell) before the fault did.  With planes, who died is
+    the plant's view (alive on any plane) and a router's own recovery is in
+    ``plane_outages_s``."""
     log = s.get("liveliness_log") or []
     faults = s.get("fault_log") or []
     t0 = faults[0]["t"] if faults else None
     t_end = faults[-1]["t"] if faults else None
-    died = sorted({a for t, k, a in log if k == "DELETE" and t0 is not None and t >= t0})
+    planes = s["cluster"].get("planes", False)
+    if planes:  # the observer holds one session, so it sees a router's death as everyone's:
+        died = sorted(s["deaths"])  # the plant (on every plane) decides who died
+    else:
+        died = sorted({a for t, k, a in log if k == "DELETE" and t0 is not None and t >= t0})
     # (the log ends when the plant does: the agents' own stop is not in it)
     recovery = 0.0
-    if s["terminated"]:
+    if s["terminated"] or (planes and died):  # (with planes: see the plant's events)
         recovery = None
     elif died:
         back = {a: max((t for t, k, x in log if k == "PUT" and x == a and t >= t0),
@@ -864,8 +914,10 @@ def drill_row(name: str, s: dict) -> dict:
         else:
             recovery = round(max(0.0, max(back.values()) - t_end), 3)
     lat = s["latency_us"]
+    bus = s.get("bus") or {}
     return {
-        "scenario": name, "routers": s["cluster"]["routers"], "faults": s["faults"],
+        "scenario": name, "routers": s["cluster"]["routers"],
+        "planes": s["cluster"].get("planes", False), "faults": s["faults"],
         "realtime": s["realtime"], "replicas": s["replicas"],
         "stayed_up": (not s["terminated"]) and s["steps"] == s.get("steps_asked", s["steps"]),
         "steps": s["steps"], "p50_us": lat["p50"], "p99_us": lat["p99"], "max_us": lat["max"],
@@ -875,7 +927,23 @@ def drill_row(name: str, s: dict) -> dict:
         "rejoins": sum(s["rejoins"].values()), "recovery_s": recovery,
         "agreement": s["agreement"], "agent_to_agent": s["agent_to_agent_messages"],
         "plant_cpu_us_per_step": s["plant_cpu_us_per_step"],
+        "duplicates_discarded": bus.get("duplicates"),
+        "plane_outages_s": plane_outages(bus.get("events") or []),
     }
+
+
+def plane_outages(events: list[dict]) -> list[dict]:
+    """Each plane's outages as the plant's bus saw them: from losing all its tokens to its
+    first token again (``back_after_s`` ``None``: not back before the run ended)."""
+    out, lost = [], {}
+    for e in events:
+        if e["event"] == "lost all tokens":
+            lost[e["plane"]] = e["t"]
+        elif e["event"] == "first token" and e["plane"] in lost:
+            t0 = lost.pop(e["plane"])
+            out.append({"plane": e["plane"], "at_s": t0, "back_after_s": round(e["t"] - t0, 3)})
+    out += [{"plane": p, "at_s": t0, "back_after_s": None} for p, t0 in lost.items()]
+    return out
 
 
 def _scale_row(summaries: list[dict], hosts: int, before: str) -> dict:
@@ -935,7 +1003,7 @@ def drills(policy: str, names: list[str], *, agents: int = 16, steps: int = 3000
     """Run each scenario on a fresh cluster and return the table's rows."""
     rows = []
     for name in names:
-        routers, pre, during, replicas = SCENARIOS[name]
+        routers, pre, during, replicas, *kw = SCENARIOS[name]
         before = load()
         c = Cluster(agent_hosts=hosts, routers=routers)
         try:
@@ -943,7 +1011,8 @@ def drills(policy: str, names: list[str], *, agents: int = 16, steps: int = 3000
             for a in pre:
                 a(c)
             s = run(c, policy, agents=agents, steps=steps, realtime=realtime, faults=during,
-                    replicas=replicas, observe=True, plant_nice=plant_nice)
+                    replicas=replicas, observe=True, plant_nice=plant_nice, **(kw[0] if kw
+                                                                               else {}))
         except ClusterError as exc:  # the plant crashed: a row that says so
             s = None
             err = " ".join(str(exc).split())[-600:]
