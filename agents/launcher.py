@@ -457,6 +457,7 @@ def run(
     say: Callable[[str], None] | None = None,
     planes: list[str] | None = None,
     routers: int = 0,
+    domain_params: dict | None = None,
 ) -> dict:
     """Run a whole swarm of ``mode`` (plant here, deciders as processes); return the summary.
 
@@ -481,6 +482,7 @@ def run(
     every process; ``routers``: start that many ``hswarm router`` processes on loopback
     (``router0`` ...; faults can kill, freeze and restart them by name) with every process their
     client -- two or more are redundant planes, so a router's loss changes only counters.
+    ``domain_params``: the env's parameters (``--set n=8``), as the policy was trained with.
     """
     deciders.check_policy(policy, mode)
     check_mode(mode, zenoh_config, connect or planes or ([] if not routers else ["router"]),
@@ -550,7 +552,8 @@ def run(
         plant = Plant(z, swarm, domain, policy, groups, deadline_ms=deadline_ms,
                       realtime=realtime, seed=seed, warmup=warmup, chunk_bytes=chunk_bytes,
                       states=states, replicas=replicas, gather=gather,
-                      fallback=fallback, record=record is not None)
+                      fallback=fallback, record=record is not None,
+                      domain_params=domain_params)
         if mode == "sequential":
             deciders.chain_order(plant.groups, policy.d)
         n_steps = int(steps or plant.domain.test_max_steps)
@@ -808,6 +811,7 @@ def main(args: argparse.Namespace, train: Callable[[str], object] | None = None)
             replicas=replicas, gather=args.gather, fallback=args.fallback, faults=faults,
             swap=swap, record=args.record, explore=args.explore,
             auth=False if args.no_auth else None, planes=args.plane, routers=args.routers,
+            domain_params=dict(args.domain_params),
         )
     except (PlantError, LaunchError, session.ConfigError, ValueError) as exc:
         print(f"hswarm run: {exc}", file=sys.stderr)

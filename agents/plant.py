@@ -37,6 +37,7 @@ that key from anyone else is dropped as ``forged_deadline`` and cannot end a ste
 from __future__ import annotations
 
 import argparse
+import ast
 import gc
 import json
 import logging
@@ -1122,6 +1123,18 @@ def parse_groups(text: str | None, n_agents: int | None):
     return n_agents
 
 
+def domain_param(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` of ``--set``: the value as a Python literal (int, float, bool, ...) or,
+    failing that, the string (``argparse.ArgumentTypeError`` without ``=``)."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. n=8)")
+    try:
+        return key, ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return key, value
+
+
 def add_run_arguments(parser: argparse.ArgumentParser) -> None:
     """Options shared by ``hswarm plant`` and ``hswarm run``."""
     parser.add_argument("--swarm", default="demo", help="swarm name (keys hswarm/NAME/...)")
@@ -1163,6 +1176,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
         "same policy: a degraded mode, reported as DEGRADED)",
     )
     parser.add_argument("--seed", type=int, default=0, help="env seed")
+    parser.add_argument(
+        "--set", dest="domain_params", action="append", type=domain_param, default=[],
+        metavar="KEY=VALUE",
+        help="a domain parameter of the env (repeatable), e.g. n=8 for the chain; the "
+        "policy must have been trained with the same")
     parser.add_argument(
         "--wait-timeout", type=float, default=60.0, help="seconds to wait for the agents"
     )
@@ -1278,6 +1296,7 @@ def main(args: argparse.Namespace) -> int:
             z, args.swarm, args.domain, policy, groups,
             deadline_ms=args.deadline_ms, realtime=args.realtime, seed=args.seed,
             replicas=replicas, gather=args.gather, fallback=args.fallback,
+            domain_params=dict(args.domain_params),
         )
         steps = args.steps or plant.domain.test_max_steps
         where = " | ".join(", ".join([*session.endpoints(c, "listen"),

@@ -30,7 +30,8 @@ def trainer(args: argparse.Namespace):
 
     def train(method: str):
         t0 = time.perf_counter()
-        kw = {"method": method, "seed": args.train_seed}
+        # the env's parameters (--set n=8) train the policy too, so the two match
+        kw = {"method": method, "seed": args.train_seed, **dict(args.domain_params or [])}
         if args.episodes is not None:
             kw["episodes"] = args.episodes
         policy = train_policy(args.domain, **kw)
