@@ -13,7 +13,9 @@ sigma=10)``, k = 51.  Standardisation and PCA fold into one affine map ``z = s @
 ``transform`` costs one small matmul, one distance computation and one ``exp``.
 
 :class:`TabularFeatures` (one-hot on an integer state index) is the exact representation used to
-check the ALPs against :mod:`hswarm.exact`.  Both serialise to plain lists (``to_dict``) and are
+check the ALPs against :mod:`hswarm.exact`.  :class:`QuadraticFeatures` (the constant, linear
+and quadratic monomials of the standardised state) is the chain's map (issue 15): it contains
+an LQ value function exactly.  All serialise to plain lists (``to_dict``) and are
 read back with :func:`feature_map_from_dict`.
 
 States are checked where they enter: a NaN or infinite state, or one more than
@@ -263,6 +265,115 @@ class FeatureMap:
         )
 
 
+class QuadraticFeatures:
+    """The constant, linear and quadratic monomials of the standardised state (issue 15).
+
+    With ``z = (s − mean) / std`` (the samples' mean and std, as :class:`FeatureMap`)::
+
+        φ(s) = [z_i z_j for i <= j]  ++  [z_i]  ++  [1]        k = m(m+1)/2 + m + 1
+
+    (row-major upper triangle, ``m = state_dim``; the constant last, as in :class:`FeatureMap`).
+    Since z is affine in s, the span is every quadratic function of the state: it contains an
+    LQ value function ``sᵀPs`` exactly, and ``Q(s, u)`` for every *fixed* action u (a quadratic
+    in s), but not a maximum of several such quadratics (see docs/learning.md, "The chain").
+    """
+
+    kind = "quadratic"
+
+    def __init__(self, *, standardize: bool = True, constant: bool = True):
+        self.standardize = bool(standardize)
+        self.constant = bool(constant)
+        self.mean: np.ndarray | None = None
+        self.std: np.ndarray | None = None
+        self._iu: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def fitted(self) -> bool:
+        return self.mean is not None
+
+    @property
+    def state_dim(self) -> int | None:
+        return None if self.mean is None else int(self.mean.size)
+
+    @property
+    def k(self) -> int:
+        if self.mean is None:
+            raise RuntimeError("QuadraticFeatures is not fitted: k depends on the state size")
+        m = self.mean.size
+        return m * (m + 1) // 2 + m + int(self.constant)
+
+    @property
+    def constant_index(self) -> int | None:
+        return self.k - 1 if self.constant and self.fitted else None
+
+    def fit(self, states) -> QuadraticFeatures:
+        """Mean and std of ``states (n, state_dim)`` (constant columns are not scaled)."""
+        S = np.asarray(states, dtype=float)
+        if S.ndim == 1:
+            S = S[:, None]
+        if S.ndim != 2 or S.shape[0] < 2 or not np.all(np.isfinite(S)):
+            raise ValueError(f"fit needs finite (n >= 2, state_dim) states, got {S.shape}")
+        dim = S.shape[1]
+        mean = S.mean(axis=0) if self.standardize else np.zeros(dim)
+        std = S.std(axis=0) if self.standardize else np.ones(dim)
+        self.mean = mean
+        self.std = np.where(std > 1e-12 * (1 + np.abs(mean)), std, 1.0)
+        self._prepare()
+        return self
+
+    def _prepare(self) -> None:
+        self._iu = np.triu_indices(self.mean.size)
+
+    def project(self, S) -> np.ndarray:
+        """The standardised states ``z (n, state_dim)`` (refused beyond :data:`Z_MAX`)."""
+        if self.mean is None:
+            raise RuntimeError("QuadraticFeatures is not fitted: call fit(states) first")
+        S = np.asarray(S, dtype=float)
+        if S.ndim == 1:
+            S = S.reshape(-1, self.mean.size)
+        if S.ndim != 2 or S.shape[1] != self.mean.size:
+            raise ValueError(f"states must be shaped (n, {self.mean.size}), got {S.shape}")
+        z = (S - self.mean) / self.std
+        if not np.abs(z).max(initial=0.0) <= Z_MAX:
+            raise _refuse(z)
+        return z
+
+    def transform(self, S) -> np.ndarray:
+        """Features ``(n, k)``: quadratic monomials, linear terms, constant."""
+        z = self.project(S)
+        i, j = self._iu
+        parts = [z[:, i] * z[:, j], z]  # z_i z_j (i <= j), z_i
+        if self.constant:
+            parts.append(np.ones((z.shape[0], 1)))
+        return np.concatenate(parts, axis=1)
+
+    def transform_one(self, s) -> np.ndarray:
+        return self.transform(np.asarray(s, dtype=float).reshape(1, -1))[0]
+
+    def to_dict(self) -> dict:
+        if self.mean is None:
+            raise RuntimeError("QuadraticFeatures is not fitted: nothing to serialise")
+        return {"kind": "quadratic", "standardize": self.standardize, "constant": self.constant,
+                "mean": self.mean.tolist(), "std": self.std.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> QuadraticFeatures:
+        try:
+            fm = cls(standardize=data["standardize"], constant=data["constant"])
+            fm.mean = np.asarray(data["mean"], dtype=float).reshape(-1)
+            fm.std = np.asarray(data["std"], dtype=float).reshape(-1)
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"not a QuadraticFeatures description ({exc})") from None
+        if fm.mean.shape != fm.std.shape or fm.mean.size < 1 or not np.all(fm.std > 0):
+            raise ValueError("not a QuadraticFeatures description (mean/std)")
+        fm._prepare()
+        return fm
+
+    def __repr__(self) -> str:
+        k = self.k if self.fitted else "?"
+        return f"QuadraticFeatures(k={k}, state_dim={self.state_dim}, fitted={self.fitted})"
+
+
 class TabularFeatures:
     """One-hot features of an integer state index held in ``s[:, 0]`` (exact representation)."""
 
@@ -310,4 +421,7 @@ def feature_map_from_dict(data: dict):
         return FeatureMap.from_dict(data)
     if kind == "tabular":
         return TabularFeatures.from_dict(data)
-    raise ValueError(f"unknown feature map kind {kind!r}: expected 'rbf' or 'tabular'")
+    if kind == "quadratic":
+        return QuadraticFeatures.from_dict(data)
+    raise ValueError(f"unknown feature map kind {kind!r}: expected 'rbf', 'quadratic' or "
+                     "'tabular'")

@@ -2,8 +2,8 @@
 
 The action is stored as a hypercube vertex index of an :class:`~hswarm.codes.ActionCode`
 (``0 <= a < 2^d``): int64, or for a wide code (``d > 62``) exact Python integers in an
-``object`` array (saved as decimal strings).  ``done[i]`` marks a terminal transition: the ALPs do not bootstrap from
-``s2[i]``.
+``object`` array (saved as decimal strings).  ``done[i]`` marks a terminal transition: the ALPs
+do not bootstrap from ``s2[i]``.
 """
 
 from __future__ import annotations

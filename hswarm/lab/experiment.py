@@ -53,7 +53,12 @@ PAPER_CLAIMS = {
                          "H-ALP/H-RALP/RALP within a few units of each other, -15 to -20)",
     "bicycle": "H-ALP and H-RALP almost always balance for 30 000 steps with as little as 50 "
                "training episodes; RALP infeasible (65 536 actions)",
+    "chain": "not in the paper (issue 15): how close H gets to the LQ optimum with 2^(8N) "
+             "actions, one agent per actuator",
 }
+# Methods by default where the default set does not apply (chain: no exhaustive RALP over
+# 2^(8N) actions, no P&L-2011 features for it).
+DOMAIN_METHODS = {"chain": ("h-alp", "h-ralp", "random-weights", "uniform")}
 
 
 # ============================================================================ configuration
@@ -445,6 +450,11 @@ def reference_lines(domain: str, dom) -> list[tuple[float, str]]:
         return [(float(dom.test_max_steps), f"maximum ({dom.test_max_steps})")]
     if domain == "bicycle":
         return [(float(dom.test_max_steps), f"maximum ({dom.test_max_steps})")]
+    if domain == "chain":
+        ref = dom.lqr()
+        return [(ref["total_reward"], f"LQR optimum ({ref['total_reward']:.2f})"),
+                (ref["total_reward_quantised"],
+                 f"LQR quantised to 256 levels ({ref['total_reward_quantised']:.2f})")]
     return []
 
 
@@ -533,7 +543,7 @@ def _versions() -> dict:
 # ============================================================================ the sweep
 def resolve(args: argparse.Namespace) -> tuple[Config, Path]:
     domain = paper.domain_key(args.domain)
-    methods = args.methods or DEFAULT_METHODS
+    methods = args.methods or DOMAIN_METHODS.get(domain, DEFAULT_METHODS)
     episodes = args.episodes or (QUICK["episodes"] if args.quick else paper.EPISODES)
     runs = args.runs if args.runs is not None else (QUICK["runs"] if args.quick else paper.RUNS)
     if runs < 1:
@@ -717,7 +727,8 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: 
         "notes": paper.PAPER[cfg.domain].notes,
         "test_max_steps": dom.test_max_steps,
         "references": {lab: y for y, lab in refs},
-        "lqr": lqr_reference(dom) if cfg.domain == "double_integrator" else None,
+        "lqr": lqr_reference(dom) if cfg.domain == "double_integrator" else (
+            {k: v for k, v in dom.lqr().items() if k != "P"} if cfg.domain == "chain" else None),
         "infeasible": infeasible,
         "complete": complete,
         "n_rows": len(rows),

@@ -213,6 +213,9 @@ def stacked(policies: Sequence, domain):
     all P&L trees; anything else asks each run's policy in turn)."""
     if not policies:
         raise ValueError("no policies to evaluate")
+    if not all(isinstance(getattr(p, "fmap", None), FeatureMap | None) for p in policies):
+        # other feature maps (the chain's quadratic features): one call per run
+        return RowwiseController(policies, domain.code)
     if all(isinstance(p, HPolicy) for p in policies):
         return StackedH(policies)
     if all(isinstance(p, HPolicy | EnsemblePolicy) for p in policies):

@@ -45,7 +45,7 @@ import numpy as np
 import envs
 from hswarm import alp, lp
 from hswarm.ensemble import EnsemblePolicy
-from hswarm.features import FeatureMap
+from hswarm.features import FeatureMap, QuadraticFeatures
 from hswarm.lp import LPOptions
 from hswarm.policy import HPolicy, VModelPolicy
 from hswarm.samples import Samples
@@ -84,7 +84,8 @@ METHOD_KEYS: dict[str, str] = {
     "orthonormal": "solve in an orthonormal basis of the feature span (None: where invariant)",
     "svd_cutoff": "relative singular-value cut-off of that basis",
     "svd_rank": "keep exactly this many basis directions (None: by the cut-off)",
-    "full": "H-ALP: the joint LP for every dimension instead of trivial LPs",
+    "full": "H-ALP, H-RALP: the joint LP for every dimension instead of trivial LPs "
+            "(H-RALP: with the L1 bound, no RALP V)",
     "perturb": "paper §4.2: add U(0, perturb) to every reward (None: off)",
     "backend": "LP solver: 'highs' or 'clarabel'",
     "presolve": "the LP solver's presolve (off: 1.0-2.8x faster on these dense LPs, same optima)",
@@ -95,6 +96,8 @@ METHOD_KEYS: dict[str, str] = {
     "cg_add": "constraint generation: most violated rows added per round (None: 50 / 200)",
     "lp_jobs": "worker processes for the independent per-dimension LPs (LPOptions jobs)",
     "max_actions": "ralp: largest action set searched exhaustively per decision",
+    "features": "'rbf' (the paper's: grid, sigma, pca) or 'quadratic' (constant, linear and "
+                "quadratic monomials of the standardised state; the chain's, issue 15)",
 }
 
 # Settings named otherwise than their LPOptions field (the other LP settings share the name).
@@ -245,8 +248,30 @@ BICYCLE = DomainSettings(
     },
 )
 
+# ----------------------------------------------------------------------------- issue 15
+# Not in the paper: N masses on springs, 8 bits per actuator (d = 8N), an exact LQ optimum.
+_QUAD = {"features": "quadratic", "grid": None, "sigma": None, "pca": None}
+CHAIN = DomainSettings(
+    name="chain",
+    section="issue 15 (not in the paper)",
+    env={},
+    methods={
+        "h-alp": dict(_QUAD),
+        "h-ralp": dict(_QUAD, psi=1000.0),
+        "ralp": dict(_QUAD, psi=1000.0),
+    },
+    notes={
+        "features": "the paper's one-component RBFs cannot hold a 2N-dimensional state: the "
+        "constant, linear and quadratic monomials of the standardised state (k = m(m+1)/2 + m + "
+        "1, m = 2N), which contain the LQ value function exactly (docs/learning.md, 'The chain')",
+        "psi": "not tuned: an L1 bound loose enough for the quadratic value function's weights "
+        "at N = 2..16 (the LQ V*(test start) is 5 to 50)",
+        "objective": _OBJECTIVE_NOTE,
+    },
+)
+
 PAPER: dict[str, DomainSettings] = {
-    d.name: d for d in (PENDULUM, DOUBLE_INTEGRATOR, BICYCLE)
+    d.name: d for d in (PENDULUM, DOUBLE_INTEGRATOR, BICYCLE, CHAIN)
 }
 
 # The paper's Figure 2 x-axis (training episodes) and protocol (§6).
@@ -378,8 +403,14 @@ def collect(domain, episodes: int, seed: int, run: int = 0) -> Samples:
 
 
 # ============================================================================= training
-def feature_map(s: Mapping[str, Any]) -> FeatureMap:
-    """The (unfitted) feature map of resolved settings."""
+def feature_map(s: Mapping[str, Any]) -> FeatureMap | QuadraticFeatures:
+    """The (unfitted) feature map of resolved settings (``features``: ``"rbf"``, the default,
+    or ``"quadratic"``)."""
+    kind = s.get("features") or "rbf"
+    if kind == "quadratic":
+        return QuadraticFeatures(standardize=bool(s["standardize"]))
+    if kind != "rbf":
+        raise ValueError(f"features={kind!r} is unknown: use 'rbf' or 'quadratic'")
     return FeatureMap(grid=[tuple(g) for g in s["grid"]], sigma=float(s["sigma"]),
                       n_components=s["pca"], standardize=bool(s["standardize"]))
 
@@ -460,6 +491,7 @@ def train_h_ralp(domain, samples: Samples, s: Mapping[str, Any], rng=None, *, fm
     fmap = feature_map(s).fit(samples.s) if fmap is None else fmap
     res = alp.h_ralp(samples, fmap, domain.code, domain.gamma, float(s["psi"]),
                      psi_faces=None if s["psi_faces"] is None else float(s["psi_faces"]),
+                     full=bool(s["full"]),  # §6's "new LP for each dimension" (joint, bounded)
                      perturb=s["perturb"], rng=rng, options=lp_options(s, "h-ralp"))
     res.policy.method = "h-ralp"
     return res.policy, _info(t0, res, samples, fmap)
