@@ -22,9 +22,9 @@ def fmt(v):
     return str(v)
 
 
-FAULTS = ["scenario", "routers", "replicas", "stayed_up", "steps", "p50_us", "p99_us",
-          "deadline_steps", "missing_bits", "deaths", "rejoins", "recovery_s", "agreement",
-          "agent_to_agent", "load_before"]
+FAULTS = ["scenario", "routers", "planes", "replicas", "stayed_up", "steps", "p50_us", "p99_us",
+          "deadline_steps", "missing_bits", "deaths", "rejoins", "recovery_s", "plane_back_s",
+          "plant_cpu_us_per_step", "agreement", "agent_to_agent", "load_before"]
 SCALE = ["agents", "hosts", "p50_us", "p99_us", "step_p50_us", "plant_cpu_us_per_step",
          "router_cpu_us_per_step", "agent_loop_cpu_us_per_state", "msgs_per_step",
          "missing_bits", "agreement", "load_before"]
@@ -39,6 +39,11 @@ def table(rows, cols):
             continue
         if "scenario" in r and not r.get("stayed_up"):
             r = dict(r, recovery_s=None)  # fell first: the fault's end was never reached
+        if "scenario" in r:  # a plane's outage: lost all tokens -> first token back (s)
+            outs = r.get("plane_outages_s") or []
+            r = dict(r, plane_back_s=", ".join(
+                f"r{o['plane']} {'never' if o['back_after_s'] is None else o['back_after_s']}"
+                for o in outs) or None, planes="yes" if r.get("planes") else "no")
         out.append("| " + " | ".join(fmt(r.get(c)) for c in cols) + " |")
     return "\n".join(out)
 
