@@ -29,6 +29,8 @@ Read next to the paper (Pazis & Parr 2011); every LP is ``min cᵀx s.t. G x ≥
 
 * :func:`h_ralp` — §6's H-RALP: RALP for V first, then the two trivial LPs of every dimension
   with the same L1 bound ψ (``psi_faces``: another bound for them, not in the paper).
+  ``full=True``: §6's alternative, "a new LP for each dimension separately" — §4.1's joint LP
+  of every dimension (as H-ALP's, with its own V_j) under the L1 bound.
 
 The method's own choices are keyword arguments (``psi``, ``psi_faces``, ``full``, ``v_vars``,
 ``perturb`` with ``rng``: §4.2's random constant in (0, ε) added to every reward).  Everything
@@ -249,8 +251,21 @@ def _ralp_lp(data: _Data, psi, opts: LPOptions, name: str) -> tuple[np.ndarray, 
 
 
 # ==================================================================== H-ALP / H-RALP
-def _joint_lp(data: _Data, bits: np.ndarray, i: int, opts: LPOptions, v_vars: bool, method: str):
-    """§4.1's LP for dimension i: weights of H_i0 and H_i1 (and V_j with ``v_vars``)."""
+def _joint_l1(data: _Data, p: int, n_vars: int, psi: float | None) -> lp.L1Split | None:
+    """H-RALP's bound on a joint LP: ``‖w_i0‖₁ + ‖w_i1‖₁ ≤ 2ψ`` over both faces' weights
+    without their constants (the first ``2p`` of ``n_vars`` variables), or None (H-ALP).  One
+    bound on the pair, not one per face: the LP layer takes one L1 row (not in the paper, which
+    names this LP but does not solve it: §6)."""
+    if psi is None:
+        return None
+    J = np.array([j for j in range(2 * p) if j % p != data.const], dtype=np.int64)
+    return lp.L1Split(n_vars, J, 2.0 * float(psi))
+
+
+def _joint_lp(data: _Data, bits: np.ndarray, i: int, opts: LPOptions, v_vars: bool, method: str,
+              psi: float | None = None):
+    """§4.1's LP for dimension i: weights of H_i0 and H_i1 (and V_j with ``v_vars``); ``psi``:
+    H-RALP's L1 bound (:func:`_joint_l1`)."""
     Psi, Psi2, p, n, g = data.Psi, data.Psi2, data.Psi.shape[1], data.n, data.gamma
     b = bits[:, i]
     face = [(b == 0).astype(float)[:, None], (b == 1).astype(float)[:, None]]
@@ -280,7 +295,8 @@ def _joint_lp(data: _Data, bits: np.ndarray, i: int, opts: LPOptions, v_vars: bo
             Z = np.zeros_like(data.Psi_all)
             G = np.vstack([G, np.hstack([data.Psi_all, Z]), np.hstack([Z, data.Psi_all])])
             h = np.concatenate([h, np.zeros(2 * len(Z))])
-        x, stats = _solve(f"{method} dimension {i} (joint LP of faces {i}0/{i}1)", c, G, h, opts)
+        x, stats = _solve(f"{method} dimension {i} (joint LP of faces {i}0/{i}1)", c, G, h, opts,
+                          l1=_joint_l1(data, p, 2 * p, psi))
         return x[:p], x[p:], stats
     # §4.1 literally: variables [w0, w1, V_j for live j]
     nl = live.size
@@ -307,6 +323,7 @@ def _joint_lp(data: _Data, bits: np.ndarray, i: int, opts: LPOptions, v_vars: bo
         G,
         np.concatenate(h),
         opts,
+        l1=_joint_l1(data, p, 2 * p + nl, psi),
         boxed=2 * p,  # the box is on weights, not on V
     )
     return x[:p], x[p : 2 * p], stats
@@ -420,6 +437,8 @@ def h_ralp(
     psi: float,
     *,
     psi_faces: float | None = None,
+    full: bool = False,
+    v_vars: bool = False,
     perturb: float | None = None,
     rng: np.random.Generator | None = None,
     options: Options = None,
@@ -427,7 +446,11 @@ def h_ralp(
     """§6's H-RALP: V by RALP with L1 bound ψ, then the two trivial LPs of every dimension with
     the same ψ (the feature basis is kept: the L1 bound is not basis-invariant).
 
-    ``psi_faces`` (not in the paper): another L1 bound for the trivial LPs (``None``: ψ).
+    ``psi_faces`` (not in the paper): another L1 bound for the faces (``None``: ψ).
+    ``full=True``: §6's alternative ("a new LP for each dimension separately"): §4.1's joint LP
+    of every dimension, its own V_j ≥ H_iy(s'_j) in place of RALP's V, with the bound
+    ``‖w_i0‖₁ + ‖w_i1‖₁ ≤ 2 ψ_faces`` (:func:`_joint_l1`); RALP's V is then not solved
+    (``v_result`` None, ``V`` = max of dimension 0's faces).  ``v_vars``: as in :func:`h_alp`.
     ``perturb`` (with ``rng``): §4.2's reward perturbation.  ``options``: :class:`LPOptions`.
     """
     if psi is None:
@@ -438,6 +461,17 @@ def h_ralp(
     psi_h = float(psi if psi_faces is None else psi_faces)
     t0 = time.perf_counter()
     opts, data, bits = _common(samples, fmap, code, gamma, psi, perturb, rng, options)
+    extra = {"psi": float(psi), "psi_faces": psi_h, "perturb": perturb}
+    if full:  # §6's alternative: §4.1's joint LP for every dimension, with the L1 bound
+        method = "H-RALP (full)"
+        shared = {"data": data, "bits": bits, "opts": opts, "v_vars": v_vars, "method": method,
+                  "psi": psi_h}
+        rest = _map([("joint", i) for i in range(code.d)], shared, opts.jobs)
+        U, lps = [(a, b) for a, b, _ in rest], [st for _, _, st in rest]
+        # V at the next states as in h_alp: max of dimension 0's faces, 0 if done
+        V = np.maximum(data.Psi2 @ U[0][0], data.Psi2 @ U[0][1]) * data.live
+        extra.update(full=True, v_vars=bool(v_vars))
+        return _finish(method, data, opts, fmap, code, gamma, U, V, lps, t0, len(samples), extra)
     method = "H-RALP"
     # §6: "For H-RALP we first solve for the V-value function" (RALP) ...
     wv, st = _ralp_lp(data, psi, opts, f"{method} V (RALP, psi={psi:g})")
@@ -460,7 +494,6 @@ def h_ralp(
         rank=data.rank,
         seconds=time.perf_counter() - t0,
     )
-    extra = {"psi": float(psi), "psi_faces": psi_h, "perturb": perturb}
     res = _finish(method, data, opts, fmap, code, gamma, U, V, lps, t0, len(samples), extra)
     res.v_result = v_result
     return res
@@ -481,7 +514,8 @@ def _run_lp(shared: dict, item):
     kind, key = item
     if kind == "joint":
         return _joint_lp(
-            shared["data"], shared["bits"], key, shared["opts"], shared["v_vars"], shared["method"]
+            shared["data"], shared["bits"], key, shared["opts"], shared["v_vars"], shared["method"],
+            shared.get("psi"),
         )
     return _trivial_lp(
         shared["data"],

@@ -71,6 +71,27 @@ def test_h_alp_variants_recover_h_star():
     np.testing.assert_allclose(best, Q.max(axis=1), atol=1e-6)
 
 
+def test_h_ralp_full_solves_the_bounded_joint_lp_per_dimension():
+    mdp, code, smp, fm = tabular_case(seed=2, n_states=8, bits=3)
+    ref = exact.solve(mdp, ActionSetFamily.h(code), "joint")
+    loose = float(np.abs(ref.X).sum())  # a bound no face pair reaches: the joint LP = H*
+    res = alp.h_ralp(smp, fm, code, GAMMA, psi=loose, full=True)
+    np.testing.assert_allclose(h_table(res.W), ref.X, atol=1e-5)
+    assert len(res.lps) == code.d and res.v_result is None and res.policy.summary["full"]
+    # the bound is on each dimension's pair: ‖w_i0‖₁ + ‖w_i1‖₁ ≤ 2ψ (H* is the least feasible
+    # point and ≥ 0 here, so the LP is feasible exactly when every pair's norm of H* fits)
+    pair = np.abs(ref.X).reshape(code.d, 2, -1).sum(axis=2)  # (d, 2) face norms
+    psi = 0.505 * float(pair.sum(axis=1).max())
+    ok = alp.h_ralp(smp, fm, code, GAMMA, psi=loose, psi_faces=psi, full=True)
+    np.testing.assert_allclose(h_table(ok.W), ref.X, atol=1e-5)
+    with pytest.raises(lp.LPInfeasible):
+        alp.h_ralp(smp, fm, code, GAMMA, psi=loose, psi_faces=0.49 * float(pair.sum(1).min()),
+                   full=True)
+    # the trivial-LP H-RALP with the same bounds is another LP (per face, RALP's V)
+    short = alp.h_ralp(smp, fm, code, GAMMA, psi=loose)
+    assert len(short.lps) == 1 + 2 * code.d and "full" not in short.policy.summary
+
+
 def test_ralp_without_psi_recovers_v_star_and_terminal_samples():
     for terminal in (False, True):
         mdp, code, smp, fm = tabular_case(seed=1, terminal=terminal)

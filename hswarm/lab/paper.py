@@ -84,7 +84,8 @@ METHOD_KEYS: dict[str, str] = {
     "orthonormal": "solve in an orthonormal basis of the feature span (None: where invariant)",
     "svd_cutoff": "relative singular-value cut-off of that basis",
     "svd_rank": "keep exactly this many basis directions (None: by the cut-off)",
-    "full": "H-ALP: the joint LP for every dimension instead of trivial LPs",
+    "full": "H-ALP, H-RALP: the joint LP for every dimension instead of trivial LPs "
+            "(H-RALP: with the L1 bound, no RALP V)",
     "perturb": "paper §4.2: add U(0, perturb) to every reward (None: off)",
     "backend": "LP solver: 'highs' or 'clarabel'",
     "presolve": "the LP solver's presolve (off: 1.0-2.8x faster on these dense LPs, same optima)",
@@ -490,6 +491,7 @@ def train_h_ralp(domain, samples: Samples, s: Mapping[str, Any], rng=None, *, fm
     fmap = feature_map(s).fit(samples.s) if fmap is None else fmap
     res = alp.h_ralp(samples, fmap, domain.code, domain.gamma, float(s["psi"]),
                      psi_faces=None if s["psi_faces"] is None else float(s["psi_faces"]),
+                     full=bool(s["full"]),  # §6's "new LP for each dimension" (joint, bounded)
                      perturb=s["perturb"], rng=rng, options=lp_options(s, "h-ralp"))
     res.policy.method = "h-ralp"
     return res.policy, _info(t0, res, samples, fmap)
