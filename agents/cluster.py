@@ -51,6 +51,7 @@ from agents.launcher import (
     read_reports,
     stop_agents,
 )
+from agents.plant import domain_param
 from hswarm.artifact import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -444,7 +445,8 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
         plant_args: list[str] | None = None, observe: bool = False, plant_nice: int = 0,
         client_cfg: list[str] | None = None, router_cfg: list[str] | None = None,
         link_routers: bool = True, dirs: dict[str, Path] | None = None,
-        start_routers: bool = True, planes: bool | None = None, say=None) -> dict:
+        start_routers: bool = True, planes: bool | None = None, domain: str = "bicycle",
+        domain_params: dict | None = None, say=None) -> dict:
     """Run a swarm across ``cluster`` (which must be up): routers, plant, agents round-robin
     over the agent hosts, all over mutual TLS; return the plant's summary with the fields
     ``hswarm run`` adds (agent reports, ``agent_to_agent_messages`` ...) and the cluster's
@@ -460,7 +462,8 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
     ``planes`` (default: with two routers): every process holds a session to each router
     (``--plane``, :mod:`agents.bus`) and the routers are not linked -- two independent planes,
     so losing a router changes only counters; ``planes=False``: the clients' Zenoh failover
-    between two linked routers (one session at a time)."""
+    between two linked routers (one session at a time).  ``domain``/``domain_params``: the
+    plant's env (``hswarm plant DOMAIN --set K=V``), as the policy was trained."""
     say = say or (lambda s: None)
     policy = load_policy(policy_file)
     groups = split_groups(policy.d, agents)
@@ -503,7 +506,8 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
                           [sys.executable, "-c", OBSERVER, str(CLIENT_CONFIG),
                            str(work / "liveliness.log"), swarm, *router_endpoints(nr)],
                           dirs["plant"], work / "observer.log")
-        pargv = [*hswarm, "plant", "bicycle", "--policy", str(Path(policy_file).resolve()),
+        sets = [a for k, v in (domain_params or {}).items() for a in ("--set", f"{k}={v}")]
+        pargv = [*hswarm, "plant", domain, *sets, "--policy", str(Path(policy_file).resolve()),
                  "--swarm", swarm, "--groups", ";".join(wire.format_dims(g) for g in groups),
                  "--steps", str(steps), "--deadline-ms", str(deadline_ms),
                  "--wait-timeout", str(wait_timeout), "--json", str(pj),
@@ -723,6 +727,11 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="faults: run the plant at this nice value (e.g. -10)")
     parser.add_argument("--counts", type=lambda t: [int(x) for x in t.split(",")],
                         help="scale: agent counts, e.g. 1,2,4,8,16")
+    parser.add_argument("--domain", default="bicycle",
+                        help="run, scale: the plant's domain (the policy's; default bicycle)")
+    parser.add_argument("--set", dest="domain_params", action="append", type=domain_param,
+                        default=[], metavar="KEY=VALUE",
+                        help="run, scale: a domain parameter of the plant's env, e.g. n=4")
 
 
 def _interrupt(signum, frame):  # noqa: ARG001
@@ -762,7 +771,8 @@ def main(args: argparse.Namespace) -> int:
             if not args.policy:
                 raise ClusterError("scale needs --policy FILE")
             rows = scaling(args.policy, args.counts or [1, 2, 4, 8, 16], steps=args.steps,
-                           hosts=args.agent_hosts, out=Path(args.json) if args.json else None)
+                           hosts=args.agent_hosts, out=Path(args.json) if args.json else None,
+                           domain=args.domain, domain_params=dict(args.domain_params))
             return 0 if rows else 1
         c = Cluster(args.name, args.agent_hosts, args.routers)
         if args.action == "up":
@@ -777,7 +787,8 @@ def main(args: argparse.Namespace) -> int:
             c.up()
             s = run(c, args.policy, agents=args.agents, steps=args.steps,
                     realtime=args.realtime, deadline_ms=args.deadline_ms,
-                    planes=False if args.failover else None,
+                    planes=False if args.failover else None, domain=args.domain,
+                    domain_params=dict(args.domain_params),
                     workdir=Path(args.workdir) if args.workdir else None,
                     say=lambda m: print(m, flush=True))
         finally:
@@ -970,7 +981,8 @@ def _scale_row(summaries: list[dict], hosts: int, before: str) -> dict:
 
 
 def scaling(policy: str, counts: list[int], *, steps: int = 2000, hosts: int = 4,
-            out: Path | None = None, say=print) -> list[dict]:
+            out: Path | None = None, say=print, domain: str = "bicycle",
+            domain_params: dict | None = None) -> list[dict]:
     """Latency, plant and router CPU per step against the number of agents (and hosts):
     one fresh cluster per count, not ``--realtime`` (the plant waits for every bit).  A count
     above the policy's dimensions d runs count/d swarms of d agents at once through the one
@@ -981,8 +993,9 @@ def scaling(policy: str, counts: list[int], *, steps: int = 2000, hosts: int = 4
     for n in counts:
         before = load()
         with Cluster(agent_hosts=min(n, hosts)) as c:
-            if n <= d:
-                summaries = [run(c, policy, agents=n, steps=steps)]
+            if n <= d:  # episodes restart: a short test length must not end the measurement
+                summaries = [run(c, policy, agents=n, steps=steps, domain=domain,
+                                 domain_params=domain_params, plant_args=["--restart"])]
             else:
                 if n % d:
                     raise ClusterError(f"--counts {n}: above {d} agents use multiples of {d}")
@@ -990,6 +1003,7 @@ def scaling(policy: str, counts: list[int], *, steps: int = 2000, hosts: int = 4
                                                                range(2, n // d + 1)]],
                                        agents=d, steps=steps)
         row = _scale_row(summaries, min(n, hosts), before)
+        row["domain"] = domain if not domain_params else f"{domain} {domain_params}"
         rows.append(row)
         say(json.dumps(row))
         if out is not None:

@@ -811,7 +811,7 @@ def main(args: argparse.Namespace, train: Callable[[str], object] | None = None)
             replicas=replicas, gather=args.gather, fallback=args.fallback, faults=faults,
             swap=swap, record=args.record, explore=args.explore,
             auth=False if args.no_auth else None, planes=args.plane, routers=args.routers,
-            domain_params=dict(args.domain_params),
+            domain_params=dict(args.domain_params), restart=args.restart,
         )
     except (PlantError, LaunchError, session.ConfigError, ValueError) as exc:
         print(f"hswarm run: {exc}", file=sys.stderr)

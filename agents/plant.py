@@ -1185,6 +1185,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> None:
         "--wait-timeout", type=float, default=60.0, help="seconds to wait for the agents"
     )
     parser.add_argument("--json", metavar="PATH", help="write the summary as JSON here")
+    parser.add_argument(
+        "--restart", action="store_true",
+        help="when an episode ends (the test length, or a fall), start the next one until "
+        "--steps are done (measurements over many steps; the summary counts episodes, and "
+        "terminated says whether the last one fell)")
     parser.add_argument("--quiet", action="store_true", help="no live progress lines")
     parser.add_argument("-v", "--verbose", action="store_true", help="log joins, deaths, drops")
 
@@ -1309,7 +1314,7 @@ def main(args: argparse.Namespace) -> int:
         )
         plant.wait_for_agents(args.wait_timeout)
         prog = None if args.quiet else (lambda p: print(progress_line(p), flush=True))
-        summary = plant.run(steps, prog)
+        summary = plant.run(steps, prog, restart=args.restart)
     except (_Stop, KeyboardInterrupt):
         summary = plant.summary() if plant else None
     except (PolicyError, session.ConfigError, PlantError, ValueError) as exc:
