@@ -44,6 +44,7 @@ import logging
 import math
 import os
 import queue
+import re
 import signal
 import sys
 import threading
@@ -1127,7 +1128,7 @@ def domain_param(text: str) -> tuple[str, object]:
     """``KEY=VALUE`` of ``--set``: the value as a Python literal (int, float, bool, ...) or,
     failing that, the string (``argparse.ArgumentTypeError`` without ``=``)."""
     key, sep, value = text.partition("=")
-    if not sep or not key.isidentifier():
+    if not sep or not re.fullmatch(r"[A-Za-z_][\w.-]*", key):
         raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. n=8)")
     try:
         return key, ast.literal_eval(value)

@@ -20,7 +20,11 @@ def test_set_reaches_the_env_and_restart_runs_through_episodes(tmp_path) -> None
 
     r = hswarm("run", "pendulum", "--agents", "1", "--steps", "10", "--set", "bogus=1",
                timeout=120)
-    assert r.returncode == 2 and "no parameter(s) ['bogus']" in r.stderr, r.stderr
+    assert r.returncode == 2 and "unknown setting 'bogus' for pendulum" in r.stderr, r.stderr
     assert "Traceback" not in r.stderr
+    # a method setting trains the policy and does not reach the plant's env
+    r = hswarm("run", "pendulum", "--agents", "1", "--steps", "20", "--set", "h-alp.sigma=0.7",
+               "--quiet", timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
     r = hswarm("run", "pendulum", "--steps", "10", "--set", "novalue", timeout=60)
     assert r.returncode == 2 and "is not KEY=VALUE" in r.stderr, r.stderr

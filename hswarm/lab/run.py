@@ -9,10 +9,11 @@ when no ``--policy FILE`` is given.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 from agents import launcher
-from hswarm.lab.paper import train_policy
+from hswarm.lab.paper import split_overrides, train_policy
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -28,10 +29,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 def trainer(args: argparse.Namespace):
     """The training callable :func:`agents.launcher.main` calls with a method name."""
 
+    sets = dict(args.domain_params or [])  # every --set, read now (main then narrows the list)
+
     def train(method: str):
         t0 = time.perf_counter()
         # the env's parameters (--set n=8) train the policy too, so the two match
-        kw = {"method": method, "seed": args.train_seed, **dict(args.domain_params or [])}
+        kw = {"method": method, "seed": args.train_seed, **sets}
         if args.episodes is not None:
             kw["episodes"] = args.episodes
         policy = train_policy(args.domain, **kw)
@@ -45,4 +48,11 @@ def trainer(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    return launcher.main(args, train=trainer(args))
+    train = trainer(args)  # training takes every --set (method settings too) ...
+    try:  # ... the plant's env only the domain's parameters
+        env, _, _ = split_overrides(args.domain, dict(args.domain_params or []))
+    except ValueError as exc:
+        print(f"hswarm run: {exc}", file=sys.stderr)
+        return 2
+    args.domain_params = list(env.items())
+    return launcher.main(args, train=train)
