@@ -43,7 +43,7 @@ import threading
 import time
 from pathlib import Path
 
-from agents import certs, wire
+from agents import certs, secure, wire
 from agents.launcher import (
     CHILD_ENV,
     agent_command,
@@ -481,9 +481,14 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
     mine: set[str] = set()
     try:
         dirs = dirs or tls_dirs(work, ["plant", *names], nr)
+        router_config = ROUTER_CONFIG  # deploy/zenoh's, unchanged: swarm demo, agent_0..15
+        if start_routers and (swarm != "demo" or agents > 16):  # its access control, for more
+            router_config = work / "mtls-router.json5"
+            router_config.write_text(json.dumps(secure.mtls_router_dict(
+                swarm, names, "tls/ca.crt", "tls/router.crt", "tls/router.key"), indent=1))
         for r, rns in enumerate(cluster.routers if start_routers else []):
             ready = work / f"router{r}.ready"
-            argv = [*hswarm, "router", "--zenoh-config", str(ROUTER_CONFIG),
+            argv = [*hswarm, "router", "--zenoh-config", str(router_config),
                     "--ready-file", str(ready)]
             if r > 0 and link_routers:  # the second router links to the first
                 argv += ["--connect", router_endpoints(1)[0]]
@@ -571,7 +576,9 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
             cluster={"name": cluster.name, "routers": nr, "planes": planes,
                      "agent_hosts": len(cluster.hosts),
                      "placement": placement, "endpoints": router_endpoints(nr),
-                     "router_config": str(ROUTER_CONFIG.relative_to(ROOT)),
+                     "router_config": (str(ROUTER_CONFIG.relative_to(ROOT))
+                                       if router_config == ROUTER_CONFIG else
+                                       f"generated for {swarm!r} and {agents} agents"),
                      "client_config": str(CLIENT_CONFIG.relative_to(ROOT))},
             fault_log=fault_log,
             router_cpu_s=router_cpu,
@@ -591,8 +598,6 @@ def run_swarms(cluster: Cluster, policy_file: str, swarms: list[str], *, agents:
     """Several swarms at once through the same router(s) (one plant each, ``agents`` agents
     each, the same hosts): a router carrying ``len(swarms) * agents`` agents.  The router's
     access control is :func:`agents.secure.mtls_router_dict` for each swarm, merged."""
-    from agents import secure
-
     own = tempfile.TemporaryDirectory(prefix=f"hswarm-cluster-{cluster.name}-") \
         if workdir is None else None
     work = Path(workdir or own.name)
