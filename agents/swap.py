@@ -50,6 +50,9 @@ def request_swap(z, swarm: str, blob: bytes, at_step: int | None = None,
 def main(args: argparse.Namespace) -> int:
     try:
         pol = load_policy(args.policy)
+        if getattr(args, "plane", None):  # one request, not one per plane (two swaps)
+            raise ValueError("hswarm swap asks the plant once: give it --connect to any one "
+                             "of the planes' routers instead of --plane")
         conf = session.config_from_args(args, "client")
     except (PolicyError, session.ConfigError, ValueError) as exc:
         print(f"hswarm swap: {exc}", file=sys.stderr)

@@ -140,3 +140,5 @@ def test_plane_options_are_clear_errors(tmp_path_factory) -> None:
     r = hswarm("agent", "--swarm", "x", "--agent", "a", "--dims", "0", "--plane", ep,
                "--plane", ep, timeout=30)
     assert r.returncode == 2 and "repeat" in r.stderr, r.stderr
+    r = hswarm("swap", "--swarm", "x", bike, "--plane", ep, "--plane", ep + "1", timeout=30)
+    assert r.returncode == 2 and "asks the plant once" in r.stderr, r.stderr
