@@ -171,3 +171,21 @@ def test_h_alp_learns_on_the_two_mass_chain():
     # learned from random actions: better than doing nothing, not better than the optimum
     assert res.balanced[0]
     assert zero.total_reward[0] < res.total_reward[0] <= dom.lqr()["total_reward"]
+
+
+def test_experiment_references_and_lockstep_fallback():
+    from hswarm.lab import experiment, lockstep
+
+    dom = envs.domain("chain", n=2)
+    refs = experiment.reference_lines("chain", dom)
+    assert [y for y, _ in refs] == [dom.lqr()["total_reward"],
+                                    dom.lqr()["total_reward_quantised"]]
+    # quadratic-feature H policies are tested one call per run, with the same result
+    rng = np.random.default_rng(4)
+    fm = QuadraticFeatures().fit(dom.training_starts(rng, 200))
+    from hswarm.policy import HPolicy
+
+    pols = [HPolicy(fm, dom.code, rng.normal(size=(16, 2, fm.k))) for _ in range(3)]
+    got = lockstep.evaluate_many(dom, pols)
+    for p, tot in zip(pols, got["total_reward"]):
+        assert tot == pytest.approx(envs.evaluate(dom, p, 1).total_reward[0])

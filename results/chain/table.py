@@ -121,6 +121,11 @@ def main() -> None:
                **selection_cost(dom), "methods": read_summary(n)}
         m = row["methods"].get("h-alp") or row["methods"].get("h-ralp")
         row["lp_sizes"] = lp_sizes(m["n_samples"], k, dom.code.d) if m else None
+        est = HERE / f"lp_time_n{n}.json"  # a size not swept: the LPs' measured sizes and times
+        if est.exists():
+            e = json.loads(est.read_text())
+            row["lp_estimate"] = e
+            row["lp_sizes"] = row["lp_sizes"] or lp_sizes(e["n_samples"], k, dom.code.d)
         table.append(row)
     (HERE / "table.json").write_text(json.dumps(table, indent=1) + "\n")
 
@@ -155,9 +160,14 @@ def main() -> None:
     for r in table:
         ms = r["methods"]
         sz = r["lp_sizes"] or {"h-alp": "–", "h-ralp": "–"}
+        lp_est = r.get("lp_estimate")
 
-        def secs(meth, ms=ms):
-            return f"{ms[meth]['train_seconds']:.1f}" if meth in ms else "–"
+        def secs(meth, ms=ms, est=lp_est):
+            if meth in ms:
+                return f"{ms[meth]['train_seconds']:.1f}"
+            if est and meth in est:
+                return f"~{est[meth]['estimated_run_lp_seconds']:.0f} (LPs, estimated)"
+            return "–"
 
         lines.append(
             f"| {r['N']} | {sz['h-alp']} | {sz['h-ralp']} | {secs('h-alp')} | "
@@ -177,11 +187,10 @@ def plot(table) -> None:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4), dpi=120)
     N = np.array([r["N"] for r in table])
-    for key, lab, st in (("lqr", "LQR optimum", "k--"), ("lqr_quantised", "LQR quantised",
-                                                          "k:"),
-                         ("open_loop", "open loop (u = 0)", "0.5")):
-        ax.plot(N, [-r[key] for r in table], st if st != "0.5" else "-", color=None if
-                st != "0.5" else "0.5", label=lab)
+    for key, lab, ls, col in (("lqr", "LQR optimum", "--", "k"),
+                              ("lqr_quantised", "LQR quantised", ":", "k"),
+                              ("open_loop", "open loop (u = 0)", "-", "0.5")):
+        ax.plot(N, [-r[key] for r in table], ls=ls, color=col, label=lab)
     for meth, lab in (("h-alp", "H-ALP"), ("h-ralp", "H-RALP"), ("uniform", "uniform"),
                       ("random-weights", "random weights")):
         pts = [(r["N"], r["methods"][meth]) for r in table if meth in r["methods"]]
