@@ -77,8 +77,11 @@ class Chain(BaseDomain):
         bits: int = 8,
         code=None,
     ) -> None:
-        if int(n) != n or n < 1:
-            raise ValueError(f"chain: n={n!r} is invalid: need a positive number of masses")
+        if not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(
+                f"chain: n={n!r} is invalid: need one positive integer number of masses (a sweep "
+                "over N is one `hswarm experiment chain --set n=N` per N; results/chain/table.py "
+                "joins them)")
         for nm, v in (("mass", mass), ("k", k), ("dt", dt), ("u_max", u_max), ("x_max", x_max),
                       ("r_u", r_u)):
             if not (np.isfinite(v) and v > 0):
