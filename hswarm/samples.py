@@ -46,6 +46,8 @@ class Samples:
         for name, arr in (("a", a), ("r", r), ("done", done)):
             if arr.shape != (n,):
                 raise ValueError(f"{name} must be shaped ({n},) like s, got {arr.shape}")
+        if a.dtype == np.uint64 and a.size and a.max() > np.iinfo(np.int64).max:
+            a = a.astype(object)  # d = 64 vertices above 2^63 (np.asarray of Python ints)
         if a.dtype == object or a.dtype.kind == "U":  # a wide code's vertices: Python integers
             try:
                 a = np.array([int(x) for x in a], dtype=object).reshape(a.shape)
