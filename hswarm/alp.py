@@ -102,6 +102,7 @@ class HResult:
     seconds: float
     v_result: RALPResult | None = None
     options: dict = field(default_factory=dict)  # LPOptions.to_dict() + the method arguments
+    v_fmap: object = None  # h_ralp's V features when they differ from the faces' (v_fmap=)
 
 
 # ==================================================================== options and data
@@ -439,6 +440,7 @@ def h_ralp(
     psi_faces: float | None = None,
     full: bool = False,
     v_vars: bool = False,
+    v_fmap=None,
     perturb: float | None = None,
     rng: np.random.Generator | None = None,
     options: Options = None,
@@ -451,6 +453,9 @@ def h_ralp(
     of every dimension, its own V_j ≥ H_iy(s'_j) in place of RALP's V, with the bound
     ``‖w_i0‖₁ + ‖w_i1‖₁ ≤ 2 ψ_faces`` (:func:`_joint_l1`); RALP's V is then not solved
     (``v_result`` None, ``V`` = max of dimension 0's faces).  ``v_vars``: as in :func:`h_alp`.
+    ``v_fmap`` (not in the paper, which uses one feature set): a fitted feature map for RALP's V
+    (the faces keep ``fmap``); the trivial LPs only read V's values at the next states, so V
+    and the faces may live in different bases (``res.v_fmap`` holds it; ``v_result.w`` is in it).
     ``perturb`` (with ``rng``): §4.2's reward perturbation.  ``options``: :class:`LPOptions`.
     """
     if psi is None:
@@ -474,8 +479,13 @@ def h_ralp(
         return _finish(method, data, opts, fmap, code, gamma, U, V, lps, t0, len(samples), extra)
     method = "H-RALP"
     # §6: "For H-RALP we first solve for the V-value function" (RALP) ...
-    wv, st = _ralp_lp(data, psi, opts, f"{method} V (RALP, psi={psi:g})")
-    V = (data.Psi2 @ wv) * data.live  # V(s'_j) from RALP, 0 after a terminal transition
+    data_v = data
+    if v_fmap is not None:  # V in its own features, on the same (perturbed) rewards
+        data_v = _prepare(samples, v_fmap, gamma, opts, None, None)
+        data_v.r = data.r
+        extra.update(v_k=int(v_fmap.k), v_sigma=getattr(v_fmap, "sigma", None))
+    wv, st = _ralp_lp(data_v, psi, opts, f"{method} V (RALP, psi={psi:g})")
+    V = (data_v.Psi2 @ wv) * data.live  # V(s'_j) from RALP, 0 after a terminal transition
     # ... "and then solve the resulting two LPs for each dimension using the same
     # regularization parameter"
     faces = [(i, x) for i in range(code.d) for x in (0, 1)]
@@ -485,17 +495,18 @@ def h_ralp(
     lps = [st] + [s for _, s in rest]
     v_result = RALPResult(
         w=wv,
-        objective=float(data.Psi.mean(axis=0) @ wv),
+        objective=float(data_v.Psi.mean(axis=0) @ wv),
         status="optimal",
         message=st.name,
         psi=psi,
         lp_seconds=[st.seconds],
         lps=[st],
-        rank=data.rank,
+        rank=data_v.rank,
         seconds=time.perf_counter() - t0,
     )
     res = _finish(method, data, opts, fmap, code, gamma, U, V, lps, t0, len(samples), extra)
     res.v_result = v_result
+    res.v_fmap = v_fmap
     return res
 
 

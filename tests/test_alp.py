@@ -180,6 +180,22 @@ def test_learned_h_policy_beats_random_on_toy(method):
     assert random_score < 20 and score > 150, (random_score, score)
 
 
+def test_h_ralp_v_in_its_own_features_on_toy():
+    """v_fmap: RALP's V in one basis, the faces in another; the trivial LPs read only V's values."""
+    smp = toy_samples(np.random.default_rng(0))
+    faces_fm = FeatureMap(n_components=1, grid=[(-2, 2, 40)], sigma=0.3).fit(smp.s)
+    v_fm = FeatureMap(n_components=1, grid=[(-2, 2, 40)], sigma=1.0).fit(smp.s)
+    res = alp.h_ralp(smp, faces_fm, TOY, 0.95, psi=10.0, v_fmap=v_fm)
+    ralp = alp.ralp(smp, v_fm, 0.95, psi=10.0, options=LPOptions(orthonormal=False))
+    np.testing.assert_allclose(res.v_result.w, ralp.w, atol=1e-6)  # V is v_fm's RALP
+    np.testing.assert_allclose(res.V, v_fm.transform(smp.s2) @ ralp.w * ~smp.done, atol=1e-6)
+    assert res.v_fmap is v_fm and res.W.shape[2] == faces_fm.k
+    same = alp.h_ralp(smp, faces_fm, TOY, 0.95, psi=10.0)  # V in the faces' features
+    assert not np.allclose(same.V, res.V, atol=1e-3)
+    x0 = np.linspace(-0.9, 0.9, 10)
+    assert toy_return(lambda x: res.policy.act_batch(x[:, None])[:, 0], x0) > 150
+
+
 def test_literal_paper_features_on_toy():
     """The paper's H-ALP features (50 RBFs, sigma = 10): rank-deficient, solved in the
     orthonormal basis of their span."""

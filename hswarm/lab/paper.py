@@ -74,6 +74,8 @@ TUNED: dict[str, dict[str, Any]] = {
 METHOD_KEYS: dict[str, str] = {
     "grid": "RBF grid: one (lo, hi, count) per feature dimension",
     "sigma": "RBF width: exp(-||z - c||^2 / (2 sigma^2))",
+    "sigma_v": "H-RALP: RBF width of V's features (RALP's LP; None: sigma, as §6); the faces "
+               "keep sigma (not in the paper, issue 16)",
     "pca": "principal components kept after standardising (None: no PCA)",
     "standardize": "standardise the state with the samples' mean/std before PCA/RBFs",
     "psi": "L1 bound on the weights (RALP, H-RALP); None: unregularised",
@@ -112,6 +114,7 @@ _LP_DEFAULTS: dict[str, Any] = {
     "standardize": True,
     "psi": None,
     "psi_faces": None,
+    "sigma_v": None,
     "nonneg": False,
     "objective": "face",  # not stated: see _OBJECTIVE_NOTE
     "weight_bound": None,
@@ -489,9 +492,13 @@ def train_h_ralp(domain, samples: Samples, s: Mapping[str, Any], rng=None, *, fm
         raise ValueError("h-ralp needs psi (the L1 bound): set psi=...")
     t0 = time.perf_counter()
     fmap = feature_map(s).fit(samples.s) if fmap is None else fmap
+    v_fmap = None  # V's own RBF width (issue 16): RALP's V in sigma_v, the faces in sigma
+    if s.get("sigma_v") is not None and float(s["sigma_v"]) != float(s["sigma"]):
+        v_fmap = feature_map(dict(s, sigma=float(s["sigma_v"]))).fit(samples.s)
     res = alp.h_ralp(samples, fmap, domain.code, domain.gamma, float(s["psi"]),
                      psi_faces=None if s["psi_faces"] is None else float(s["psi_faces"]),
                      full=bool(s["full"]),  # §6's "new LP for each dimension" (joint, bounded)
+                     v_fmap=v_fmap,
                      perturb=s["perturb"], rng=rng, options=lp_options(s, "h-ralp"))
     res.policy.method = "h-ralp"
     return res.policy, _info(t0, res, samples, fmap)

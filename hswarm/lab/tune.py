@@ -387,11 +387,14 @@ def per_dimension(domain: str, episodes: int, run: int, *, seed: int = 0, preset
     s = paper.settings(key, "h-ralp", overrides, preset)
     samples = paper.collect(dom, episodes, seed, run)
     fmap = paper.feature_map(s).fit(samples.s)
+    v_fmap = None  # sigma_v: V in its own RBF width (paper.train_h_ralp)
+    if s.get("sigma_v") is not None and float(s["sigma_v"]) != float(s["sigma"]):
+        v_fmap = paper.feature_map(dict(s, sigma=float(s["sigma_v"]))).fit(samples.s)
     res = alp.h_ralp(samples, fmap, dom.code, dom.gamma, float(s["psi"]),
                      psi_faces=None if s["psi_faces"] is None else float(s["psi_faces"]),
-                     options=paper.lp_options(s, "h-ralp"))
-    wv = res.v_result.w
-    vpol = VModelPolicy(fmap, dom.code, wv, paper.TerminalAwareModel(dom, fmap, wv, dom.gamma),
+                     v_fmap=v_fmap, options=paper.lp_options(s, "h-ralp"))
+    wv, vf = res.v_result.w, v_fmap or fmap
+    vpol = VModelPolicy(vf, dom.code, wv, paper.TerminalAwareModel(dom, vf, wv, dom.gamma),
                         dom.gamma)
     idx = np.unique(np.linspace(0, len(samples) - 1, min(max_states, len(samples))).astype(int))
     S = samples.s[idx]

@@ -16,7 +16,8 @@ dimension with each variant, each policy tested with the domain's deterministic 
 * ``base:X`` etc. — the variant with ψ_faces = X.
 
     .venv/bin/python results/tuning/face_probe.py pendulum 200 0-9 --variants base,cap,capS
-    .venv/bin/python results/tuning/face_probe.py pendulum 200 0-5 --variants base,diff:100,diff:1000,diff:10000
+    .venv/bin/python results/tuning/face_probe.py pendulum 200 0-5 \
+        --variants base,diff:100,diff:1000,diff:10000
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@ Uses the simulator (the domain's deterministic test protocol), on the tuning dat
 preset's ψ and ψ_faces.  One JSON line per (σ, data set) and the per-σ mean:
 
     .venv/bin/python results/tuning/sigma_rollout.py pendulum --sigma 0.2,0.3,0.5,1 --datasets 3
+    .venv/bin/python results/tuning/sigma_rollout.py pendulum --sigma 0.3 --episodes 500 \
+        --set h-ralp.psi_faces=1000
 """
 
 from __future__ import annotations
@@ -27,7 +29,12 @@ def main(argv=None):
     p.add_argument("--datasets", type=int, default=3)
     p.add_argument("--preset", default="tuned")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a fixed override for every σ (e.g. h-ralp.psi_faces=1000)")
     a = p.parse_args(argv)
+    from hswarm.lab.experiment import parse_set
+
+    fixed = parse_set(a.set)
     key = paper.domain_key(a.domain)
     dom = paper.make_domain(key, None, a.preset)
     means = {}
@@ -36,7 +43,7 @@ def main(argv=None):
         for t in range(a.datasets):
             t0 = time.perf_counter()
             samples = tune.tuning_samples(dom, a.episodes, a.seed, t)
-            s = paper.settings(key, "h-ralp", {"h-ralp.sigma": sg}, a.preset)
+            s = paper.settings(key, "h-ralp", {**fixed, "h-ralp.sigma": sg}, a.preset)
             try:
                 pol, _ = paper.train(dom, "h-ralp", samples, s)
                 score = float(tune.rollouts(dom, [pol])[0])
@@ -49,7 +56,7 @@ def main(argv=None):
                               "seconds": round(time.perf_counter() - t0, 1)}), flush=True)
         means[sg] = float(np.mean(scores))
     best = max(means, key=means.get)
-    print(json.dumps({"domain": key, "episodes": a.episodes, "datasets": a.datasets,
+    print(json.dumps({"domain": key, "episodes": a.episodes, "datasets": a.datasets, "set": fixed,
                       "preset": a.preset, "mean_total_reward": means, "chosen_sigma": best}))
 
 
