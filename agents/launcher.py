@@ -530,7 +530,8 @@ def run(
             eps = session.endpoints(confs[0], "listen")
             endpoint = eps[0].replace("0.0.0.0", "127.0.0.1") if eps else None
     router_cmds = {f"router{r}": [sys.executable, "-m", "hswarm.cli", "router", "--listen", ep,
-                                  "--ready-file", str(workdir / f"router{r}.ready")]
+                                  "--ready-file", str(workdir / f"router{r}.ready"),
+                                  "--exit-with-parent"]
                    for r, ep in enumerate(router_eps)}
     router_procs: dict[str, subprocess.Popen] = {}
     try:

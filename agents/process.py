@@ -147,7 +147,7 @@ class _Stop(Exception):
     pass
 
 
-def _watch_parent(ppid: int, period: float = 0.5) -> None:
+def watch_parent(ppid: int, period: float = 0.5) -> None:
     """A daemon thread that sends this process SIGTERM once its parent is gone."""
 
     def watch() -> None:
@@ -665,7 +665,7 @@ def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> 
     signal.signal(signal.SIGTERM, SIGNALS.handler)
     signal.signal(signal.SIGINT, SIGNALS.handler)
     if args.exit_with_parent:
-        _watch_parent(os.getppid())
+        watch_parent(os.getppid())
     received: Counter[str] = Counter()
     published: Counter[str] = Counter()
     drops = wire.DropCounter(log)

@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import time
 
 from agents import secure, session
+from agents.process import watch_parent
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -36,6 +38,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="with --write-secure-config: also write a demo user:password dictionary here",
     )
+    parser.add_argument(
+        "--exit-with-parent", action="store_true",
+        help="stop (as on SIGTERM) when the parent process dies (hswarm run --routers sets "
+        "this, so a router never outlives a killed launcher)")
     parser.add_argument(
         "--ready-file",
         metavar="PATH",
@@ -82,6 +88,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"hswarm router: {exc}", file=sys.stderr)
         return 2
     signal.signal(signal.SIGTERM, _stop)
+    if args.exit_with_parent:
+        watch_parent(os.getppid())
     try:
         where = ", ".join(session.endpoints(conf, "listen")) or "(no listen endpoints)"
         print(f"hswarm router {z.zid()} listening on {where}", flush=True)
