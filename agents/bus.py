@@ -60,7 +60,7 @@ class Stats:
         self.events: list[dict] = []  # planes losing / regaining all their liveliness tokens
         self.live_recorded = False  # a liveliness subscriber records the events already
         self._t0 = time.monotonic()
-        self.lock = threading.Lock()
+        self.lock = threading.Lock()  # one per bus: the callbacks of every plane count here
 
     def event(self, plane: int, what: str, tokens: int) -> None:
         self.events.append({"t": round(time.monotonic() - self._t0, 3), "plane": plane,
@@ -83,7 +83,8 @@ class _Merged:
 
     def _put(self, item) -> None:
         if self.q.qsize() >= self.capacity:
-            self.stats.overflow += 1
+            with self.stats.lock:
+                self.stats.overflow += 1
             return
         self.q.put(item)
 
@@ -128,7 +129,7 @@ class MergedSubscriber(_Merged):
         super().__init__(stats, capacity)
         self._recent: OrderedDict[int, int] = OrderedDict()  # hash -> bitmask of planes seen
         self._all = (1 << stats.n) - 1
-        self._lock = threading.Lock()
+        self._lock = stats.lock
 
     def callback(self, plane: int):
         bit = 1 << plane
@@ -163,7 +164,7 @@ class MergedLiveliness(_Merged):
         self.record = record  # the first liveliness subscriber of a bus records the events
         self._on: dict[str, int] = {}  # key -> bitmask of planes it is alive on
         self._count = [0] * stats.n  # tokens alive per plane
-        self._lock = threading.Lock()
+        self._lock = stats.lock
 
     def callback(self, plane: int):
         bit = 1 << plane
@@ -199,7 +200,8 @@ class MergedQueryable(_Merged):
 
     def callback(self, plane: int):
         def on_query(q) -> None:
-            self.stats.received[plane] += 1
+            with self.stats.lock:
+                self.stats.received[plane] += 1
             self._put(q)
 
         return on_query
