@@ -182,11 +182,9 @@ class MergedLiveliness(_Merged):
                     return
                 self._on[key] = now
                 n = self._count[plane] = self._count[plane] + (1 if now & bit else -1)
-                if not self.record:
-                    pass
-                elif n == 0:
+                if self.record and n == 0:
                     self.stats.event(plane, "lost all tokens", 0)
-                elif n == 1 and now & bit:
+                elif self.record and n == 1 and now & bit:
                     self.stats.event(plane, "first token", 1)
                 forward = (was == 0) != (now == 0)  # first plane up, or last plane down
             if forward:
