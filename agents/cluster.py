@@ -887,6 +887,10 @@ SCENARIOS: dict[str, tuple] = {
                                     (2000, Action("kill router1", _kill("router1")))], 1),
     "2-routers-freeze-r0-2s": (2, [], [
         (1000, Action("freeze router0 for 2 s (SIGSTOP)", _freeze_router(0, 2000)))], 1),
+    "2-routers-loss-1%": (2, [Action("loss 1% all agent hosts (both planes' links)",
+                                     _all_hosts(lambda c, h: c.loss(h, 1)))], [], 1),
+    "2-routers-loss-5%": (2, [Action("loss 5% all agent hosts (both planes' links)",
+                                     _all_hosts(lambda c, h: c.loss(h, 5)))], [], 1),
     "2-routers-cut-h0-r0": (2, [], [
         (1000, Action("cut h0's link to router0", lambda c: c.cut(c.hosts[0], ["e0"]))),
         (1200, Action("heal h0", lambda c: c.heal(c.hosts[0])))], 1),
