@@ -308,6 +308,12 @@ class Plant:
         except ValueError as exc:
             raise PlantError(str(exc)) from None
         self.replicas = int(replicas)
+        wide = {a: len(g) for a, g in self.groups.items() if len(g) > wire.MAX_GROUP_DIMS}
+        if wide:
+            a, n = next(iter(wide.items()))
+            raise PlantError(f"{a} would hold {n} dimensions: one agent holds at most "
+                             f"{wire.MAX_GROUP_DIMS} (its bits are one 64-bit integer on the "
+                             "wire): use more agents (--agents) or fewer --replicas")
         self.copies = replica_copies(self.primary, self.replicas)
         if self.policy_kind == "h-ensemble" and policy.K != self.replicas:
             raise PlantError(

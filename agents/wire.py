@@ -42,7 +42,10 @@ import numpy as np
 SCHEMA_VERSION = 2  # 2: binary float64 state (1: a list of floats)
 MAX_MESSAGE_BYTES = 1 << 20  # no protocol message comes near this; bigger is garbage
 MAX_STATE_LEN = 4096
-MAX_DIMS = 62  # an ActionCode has at most 62 dimensions (64-bit vertex index)
+MAX_DIMS = 4096  # dimension indices are below this (the chain at N = 16 has d = 128)
+#: Dimensions one bits message (one agent) carries at most: its ``bits`` field is one msgpack
+#: integer, and the plant assembles it in int64
+MAX_GROUP_DIMS = 62
 MAX_STEP = (1 << 63) - 1
 CHUNK_BYTES = 32 * 1024  # policy chunk payload (well inside one 64 KiB batch)
 
@@ -512,8 +515,8 @@ def _decode_bits(obj: dict) -> Bits:
     dims = obj["dims"]
     if not isinstance(dims, list):
         raise WrongType(f"field 'dims' must be a list of integers, got {type(dims).__name__}")
-    if not 1 <= len(dims) <= MAX_DIMS:
-        raise BadSize(f"field 'dims' has {len(dims)} entries, expected 1..{MAX_DIMS}")
+    if not 1 <= len(dims) <= MAX_GROUP_DIMS:
+        raise BadSize(f"field 'dims' has {len(dims)} entries, expected 1..{MAX_GROUP_DIMS}")
     for k in dims:
         if type(k) is int and 0 <= k < MAX_DIMS:
             continue
@@ -647,6 +650,10 @@ def parse_dims(text: str) -> list[int]:
         raise ValueError(f"--dims {text!r} must name distinct non-negative dimensions")
     if max(out) >= MAX_DIMS:
         raise ValueError(f"--dims {text!r}: dimensions must be below {MAX_DIMS}")
+    if len(out) > MAX_GROUP_DIMS:
+        raise ValueError(f"--dims {text!r} names {len(out)} dimensions: one agent holds at most "
+                         f"{MAX_GROUP_DIMS} (its bits are one 64-bit integer on the wire); "
+                         "split them over more agents")
     return out
 
 

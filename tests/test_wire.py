@@ -128,7 +128,7 @@ def test_state_causes(payload: bytes, error: type) -> None:
         ({"bits": 8}, wire.OutOfRange),  # 3 dims -> bits < 8
         ({"bits": -1}, wire.OutOfRange),
         ({"dims": [8, 8, 9]}, wire.OutOfRange),
-        ({"dims": [8, 9, 62]}, wire.OutOfRange),
+        ({"dims": [8, 9, wire.MAX_DIMS]}, wire.OutOfRange),
         ({"dims": [8, 9, "a"]}, wire.WrongType),
         ({"dims": 8}, wire.WrongType),
         ({"dims": []}, wire.BadSize),
