@@ -78,7 +78,8 @@ def test_dims_and_groups_parse_and_format() -> None:
     assert wire.parse_dims("0,3,5-7") == [0, 3, 5, 6, 7]
     assert wire.format_dims([0, 3, 5, 6, 7]) == "0,3,5-7"
     assert wire.parse_groups("0-7;8-15") == [list(range(8)), list(range(8, 16))]
-    for bad in ("", "a", "3-1", "1,1", "-1", "70"):
+    assert wire.parse_dims("120-127") == list(range(120, 128))  # the chain at N = 16
+    for bad in ("", "a", "3-1", "1,1", "-1", str(wire.MAX_DIMS), "0-62"):  # 63 in one agent
         with pytest.raises(ValueError, match="--dims"):
             wire.parse_dims(bad)
     with pytest.raises(ValueError, match="no group"):
