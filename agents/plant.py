@@ -992,7 +992,9 @@ class Plant:
         rec = self._rec
         sd = self.domain.state_dim
         return Samples(np.asarray(rec["s"], dtype=float).reshape(-1, sd),
-                       np.asarray(rec["a"], dtype=np.int64),
+                       # a wide code's vertices (d > 62) are Python integers
+                       np.asarray(rec["a"], dtype=object if self.domain.code.wide
+                                  else np.int64),
                        np.asarray(rec["r"], dtype=float),
                        np.asarray(rec["s2"], dtype=float).reshape(-1, sd),
                        np.asarray(rec["done"], dtype=bool), self.domain.code.n_actions)

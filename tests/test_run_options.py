@@ -28,3 +28,22 @@ def test_set_reaches_the_env_and_restart_runs_through_episodes(tmp_path) -> None
     assert r.returncode == 0, r.stdout + r.stderr
     r = hswarm("run", "pendulum", "--steps", "10", "--set", "novalue", timeout=60)
     assert r.returncode == 2 and "is not KEY=VALUE" in r.stderr, r.stderr
+
+
+def test_a_wide_code_swarm_records_exact_vertices(tmp_path) -> None:
+    """The chain at N = 8 (d = 64, 2^64 actions): a recording swarm keeps each applied vertex as
+    an exact integer (above 2^63 too), not an overflowed int64."""
+    from swarm_helpers import ROOT
+
+    from hswarm.samples import Samples
+
+    rec = tmp_path / "rec.npz"
+    policy = ROOT / "results" / "chain" / "swarm" / "zero-force-n8-policy.npz"
+    r = hswarm("run", "chain", "--set", "n=8", "--agents", "8", "--policy", str(policy),
+               "--steps", "60", "--record", str(rec), "--explore", "0.5", "--seed", "1",
+               "--quiet", timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = Samples.load(rec)
+    assert len(s) == 60 and s.a.dtype == object
+    assert max(s.a) >= 2**63  # explored vertices with the top bit set survive exactly
+    assert all(0 <= int(a) < 2**64 for a in s.a)
