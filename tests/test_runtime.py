@@ -130,6 +130,9 @@ def test_interrupted_run_stops_every_child_and_reports(bike, sig) -> None:
         [sys.executable, "-m", "hswarm.cli", "run", "bicycle", "--policy", str(bike),
          "--agents", "2", "--steps", "1000000", "--swarm", swarm],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        # a test runner started in the background (`make test &`) has SIGINT ignored, which a
+        # child inherits (Python then installs no KeyboardInterrupt): give it Ctrl-C back
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         seen = []
