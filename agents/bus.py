@@ -33,7 +33,7 @@ import queue
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import zenoh
 
@@ -247,10 +247,8 @@ class _Liveliness:
                            ) -> MergedLiveliness:  # noqa: ARG002 (the handler: our queue)
         m = MergedLiveliness(self.bus.stats, record=not self.bus.stats.live_recorded)
         self.bus.stats.live_recorded = True
-        m.entities = [s.liveliness().declare_subscriber(
-            key, zenoh.handlers.Callback(m.callback(p), indirect=False), history=history)
-            for p, s in enumerate(self.bus.planes)]
-        return m
+        return self.bus.merge(m, lambda s, h: s.liveliness().declare_subscriber(
+            key, h, history=history))
 
 
 class Bus:
@@ -263,19 +261,20 @@ class Bus:
         self.stats = Stats(len(sessions))
 
     # -- declarations
-    def declare_subscriber(self, key: str, handler=None) -> MergedSubscriber:  # noqa: ARG002
-        m = MergedSubscriber(self.stats)
-        m.entities = [s.declare_subscriber(
-            key, zenoh.handlers.Callback(m.callback(p), indirect=False))
-            for p, s in enumerate(self.planes)]
+    def merge(self, m: _Merged, declare: Callable) -> _Merged:
+        """``m`` fed by ``declare(session, handler)`` on every plane, each plane's handler its
+        callback (run on the network thread)."""
+        m.entities = [declare(s, zenoh.handlers.Callback(m.callback(p), indirect=False))
+                      for p, s in enumerate(self.planes)]
         return m
 
+    def declare_subscriber(self, key: str, handler=None) -> MergedSubscriber:  # noqa: ARG002
+        return self.merge(MergedSubscriber(self.stats),
+                          lambda s, h: s.declare_subscriber(key, h))
+
     def declare_queryable(self, key: str, handler=None, **kw) -> MergedQueryable:  # noqa: ARG002
-        m = MergedQueryable(self.stats)
-        m.entities = [s.declare_queryable(
-            key, zenoh.handlers.Callback(m.callback(p), indirect=False), **kw)
-            for p, s in enumerate(self.planes)]
-        return m
+        return self.merge(MergedQueryable(self.stats),
+                          lambda s, h: s.declare_queryable(key, h, **kw))
 
     def declare_publisher(self, key: str, **kw) -> MultiPublisher:
         return MultiPublisher([s.declare_publisher(key, **kw) for s in self.planes])

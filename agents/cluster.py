@@ -48,6 +48,7 @@ from agents.launcher import (
     CHILD_ENV,
     agent_command,
     count_agent_to_agent,
+    freeze,
     read_reports,
     stop_agents,
 )
@@ -845,13 +846,7 @@ def _restart_router(r: int):
 def _freeze_router(r: int, ms: float):
     """SIGSTOP router ``r`` and SIGCONT it ``ms`` later (a stalled router: its TCP links stay
     open, nothing moves through it)."""
-    def go(c: Cluster) -> None:
-        pid = c.procs[f"router{r}"].pid
-        os.kill(pid, signal.SIGSTOP)
-        t = threading.Timer(ms / 1e3, lambda: os.kill(pid, signal.SIGCONT))
-        t.daemon = True
-        t.start()
-    return go
+    return lambda c: freeze(c.procs[f"router{r}"].pid, ms)
 
 
 def _kill(who: str):

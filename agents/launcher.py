@@ -362,12 +362,7 @@ class FaultPlan:
                     p.kill()
                 p.wait(timeout=10)
             elif f.kind == "freeze":
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(p.pid, signal.SIGSTOP)
-                timer = threading.Timer(f.ms / 1e3, _resume, (p.pid,))
-                timer.daemon = True
-                timer.start()
-                self._timers.append(timer)
+                self._timers.append(freeze(p.pid, f.ms))
             else:  # restart: a fresh process with the same argv, after the old one is gone
                 with contextlib.suppress(ProcessLookupError):
                     p.kill()
@@ -392,20 +387,28 @@ def _resume(pid: int) -> None:
         os.kill(pid, signal.SIGCONT)
 
 
+def freeze(pid: int, ms: float) -> threading.Timer:
+    """SIGSTOP ``pid`` now and SIGCONT it ``ms`` later (a daemon timer, returned: cancel it and
+    call its function to thaw early); a process gone meanwhile is no error."""
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGSTOP)
+    timer = threading.Timer(ms / 1e3, _resume, (pid,))
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
 # ====================================================================== the orchestrator
 def check_endpoints(routers: int, planes: list[str] | None, listen: list[str] | None,
                     connect: list[str] | None) -> None:
-    """``--routers`` and ``--plane`` against the other endpoint options (``ValueError``)."""
+    """``--routers`` and ``--plane`` against the other endpoint options (``ValueError``, or
+    :class:`session.ConfigError` from :func:`session.check_planes`)."""
     if not 0 <= routers <= 4:
         raise ValueError(f"--routers {routers}: use 0 (the plant listens) to 4")
     if routers and (planes or listen or connect):
         raise ValueError("--routers starts the routers and sets every endpoint: drop "
                          "--plane/--listen/--connect")
-    if planes and (listen or connect):
-        raise ValueError("--plane sets each plane's endpoint: drop --listen/--connect")
-    if planes and len(planes) < 2:
-        raise ValueError("--plane given once: redundant planes need two or more (one endpoint "
-                         "is --connect)")
+    session.check_planes(planes, listen, connect)
 
 
 def check_mode(mode: str, zenoh_config: str | None, connect: list[str] | None,
@@ -485,7 +488,7 @@ def run(
     ``domain_params``: the env's parameters (``--set n=8``), as the policy was trained with.
     """
     deciders.check_policy(policy, mode)
-    check_mode(mode, zenoh_config, connect or planes or ([] if not routers else ["router"]),
+    check_mode(mode, zenoh_config, connect or planes or (["router"] if routers else None),
                replicas)
     check_endpoints(routers, planes, listen, connect)
     own_auth = any("transport/auth" in c for c in cfg or [])

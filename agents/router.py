@@ -73,11 +73,9 @@ def main(args: argparse.Namespace) -> int:
             print(f"wrote demo credentials {args.credentials} (change the passwords)")
         return 0
     try:
-        if args.plane:
-            raise session.ConfigError("a router is one plane: start one router per plane and "
-                                      "give --plane to the plant and the agents, not to it")
-        # with hswarm run --routers, the run's secret (from the environment) is required here too
-        conf = session.config_from_args(args, "router", user=session.RUN_USER)
+        # with hswarm run --routers, the run's secret (from the environment) is required here
+        # too; with --plane, the refusal of session.plane_configs (a router is one plane)
+        conf, = session.configs_from_args(args, "router", user=session.RUN_USER)
         mode = json.loads(conf.get_json("mode"))
         if mode != "router":
             raise session.ConfigError(

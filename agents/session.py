@@ -198,21 +198,28 @@ def plane_configs(
     plane's endpoint as the only one -- listened on by a peer-mode listener (the plant on the
     loopback star), connected to by everyone else (clients of the plane's router, agents)."""
     if role == "router":
-        raise ConfigError("a router is one plane: start one router per plane, without --plane")
+        raise ConfigError("a router is one plane: start one router per plane and give --plane "
+                          "to the plant and the agents, not to it")
+    check_planes(planes)
+    probe = make_config(role, zenoh_config, [], [], cfg)
+    listens = (json.loads(probe.get_json("mode")) or "peer") == "peer" and LISTENS[role]
+    return [make_config(role, zenoh_config, [ep] if listens else [], [] if listens else [ep],
+                        cfg) for ep in planes]
+
+
+def check_planes(planes: list[str] | None, listen: list[str] | None = None,
+                 connect: list[str] | None = None) -> None:
+    """``--plane`` against itself and the other endpoint options (:class:`ConfigError`)."""
+    if not planes:
+        return
+    if listen or connect:
+        raise ConfigError("--plane sets each plane's endpoint: drop --listen/--connect")
     if len(planes) < 2:
-        raise ConfigError(f"--plane given {len(planes)} time(s): redundant planes need two or "
-                          "more (one endpoint is --connect)")
+        raise ConfigError("--plane given once: redundant planes need two or more (one "
+                          "endpoint is --connect)")
     if len(set(planes)) != len(planes):
         raise ConfigError(f"--plane endpoints repeat ({', '.join(planes)}): each plane needs its "
                           "own router or listener")
-    out = []
-    for ep in planes:
-        probe = make_config(role, zenoh_config, [], [], cfg)
-        mode = json.loads(probe.get_json("mode")) or "peer"
-        listens = mode == "peer" and LISTENS.get(role, False)
-        out.append(make_config(role, zenoh_config, [ep] if listens else [],
-                               [] if listens else [ep], cfg))
-    return out
 
 
 def config_from_args(args: argparse.Namespace, role: str, user: str | None = None
@@ -259,8 +266,7 @@ def configs_from_args(args: argparse.Namespace, role: str, user: str | None = No
     planes = getattr(args, "plane", None)
     if not planes:
         return [config_from_args(args, role, user)]
-    if getattr(args, "listen", None) or getattr(args, "connect", None):
-        raise ConfigError("--plane sets each plane's endpoint: drop --listen/--connect")
+    check_planes(planes, getattr(args, "listen", None), getattr(args, "connect", None))
     return plane_configs(role, list(planes), getattr(args, "zenoh_config", None),
                          [*(getattr(args, "cfg", None) or []),
                           *(run_secret_cfg(user) if user else [])])
