@@ -1046,6 +1046,9 @@ def drills(policy: str, names: list[str], *, agents: int = 16, steps: int = 3000
         row = drill_row(name, s)
         row["plant_nice"] = plant_nice
         row["faults"] = [a.label for a in pre] + row["faults"]
+        # faults placed by the clock that the run never reached (it ended or fell first): a
+        # row that stayed up without them proves nothing about them
+        row["faults_not_applied"] = [a.label for _, a in during][len(s["fault_log"]):]
         row["load_before"], row["load_after"] = before, load()
         rows.append(row)
         say(json.dumps(row))

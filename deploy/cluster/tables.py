@@ -39,6 +39,8 @@ def table(rows, cols):
             continue
         if "scenario" in r and not r.get("stayed_up"):
             r = dict(r, recovery_s=None)  # fell first: the fault's end was never reached
+        elif r.get("faults_not_applied"):  # up, but the run ended before these faults
+            r = dict(r, stayed_up=f"yes, without {len(r['faults_not_applied'])} fault(s)")
         if "scenario" in r:  # a plane's outage: lost all tokens -> first token back (s)
             outs = r.get("plane_outages_s") or []
             r = dict(r, plane_back_s=", ".join(
