@@ -44,6 +44,10 @@ CLOSE_TIMEOUT = 10.0
 #: interpreter's teardown, which would wait on that runtime forever.
 STUCK: list[str] = []
 
+#: Sessions this process opened (:func:`open_session`): then :func:`exit_process` ends it without
+#: the interpreter's teardown.
+OPENED: list[int] = [0]
+
 #: The embedded default (peer mode on loopback).  ``listen``/``connect`` are filled per role.
 DEFAULT: dict = {
     "mode": "peer",
@@ -294,13 +298,15 @@ def open_session(conf: zenoh.Config) -> zenoh.Session:
     """Open a session (Rust logging follows ``RUST_LOG``); close it explicitly when done."""
     zenoh.try_init_log_from_env()
     try:
-        return zenoh.open(conf)
+        z = zenoh.open(conf)
     except Exception as exc:
         raise ConfigError(
             f"cannot open a Zenoh session ({_one_line(exc)}): check the endpoints (is the port "
             "free / is "
             "the listener up?) and the configuration file"
         ) from None
+    OPENED[0] += 1
+    return z
 
 
 def close_within(
@@ -339,6 +345,23 @@ def finish(rc: int) -> int:
     the process now with ``rc``: the interpreter's teardown would wait on the wedged runtime."""
     if not STUCK:
         return rc
+    _exit_now(rc)
+
+
+def exit_process(rc: int) -> None:
+    """End a command's process with ``rc`` (the entry point's last call).  A process that opened
+    Zenoh sessions is ended without the interpreter's teardown, once its output is flushed: in
+    that teardown CPython ends daemon threads that still come back from Zenoh calls (the plant's
+    servers, the merged subscribers' callbacks) with ``pthread_exit``, whose forced unwinding
+    through Zenoh's Rust frames aborted a finished ``hswarm run`` ("FATAL: exception not
+    rethrown", exit -6, once in a full test run).  Everything a command writes is written and
+    closed before it returns."""
+    if OPENED[0]:
+        _exit_now(rc)
+    sys.exit(rc)
+
+
+def _exit_now(rc: int) -> None:
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):
             stream.flush()

@@ -98,5 +98,16 @@ def main(argv: list[str] | None = None) -> int:
     return session.finish(rc) if session is not None else rc
 
 
+def entry() -> None:
+    """The process's entry point (the ``hswarm`` script, ``python -m hswarm.cli``): :func:`main`,
+    then the exit -- without the interpreter's teardown once the runtime opened Zenoh sessions
+    (:func:`agents.session.exit_process`).  Tests call :func:`main` in-process instead."""
+    rc = main()
+    session = sys.modules.get("agents.session")
+    if session is not None:
+        session.exit_process(rc)
+    sys.exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    entry()
