@@ -121,13 +121,57 @@ def test_tuned_preset_is_the_committed_record():
         assert rec["chosen"] == entry["chosen"]
         s = paper.settings(domain, "h-ralp", preset="tuned")
         assert s["psi"] == rec["chosen"]["psi"]
-        assert s["psi_faces"] == rec["chosen"]["psi_faces"]
-        assert paper.settings(domain, "ralp", preset="tuned")["psi"] == rec["chosen"]["psi"]
-        # everything else is the paper preset
+        faces = entry.get("faces")
+        if faces is None:
+            assert s["psi_faces"] == rec["chosen"]["psi_faces"]
+        else:
+            _check_faces_stage(domain, faces, s, rec)
+        r = paper.settings(domain, "ralp", preset="tuned")
+        assert r["psi"] == rec["chosen"]["psi"]
+        # RALP differs from the paper preset in ψ only; H-RALP in the tuned settings only
+        rp = paper.settings(domain, "ralp", preset="paper")
+        assert {k for k in r if r[k] != rp[k]} <= {"psi"}
         p = paper.settings(domain, "h-ralp", preset="paper")
-        assert {k for k in s if s[k] != p[k]} <= {"psi", "psi_faces"}
+        allowed = {"psi", "psi_faces"} | set((faces or {}).get("chosen", {}))
+        assert {k for k in s if s[k] != p[k]} <= allowed
     for domain in paper.PAPER:
         assert paper.settings(domain, "h-alp", preset="tuned") == paper.settings(domain, "h-alp")
+
+
+def _check_faces_stage(domain, faces, s, rec):
+    """The faces' stage (results/tuning/sigma_rollout.py's JSON lines): its last line's choice
+    is the argmax of its own per-data-set rewards, it ran on the first stage's ψ with the
+    preset's fixed settings, and the tuned H-RALP settings are exactly that choice."""
+    lines = [json.loads(x) for x in (ROOT / faces["record"]).read_text().splitlines() if x]
+    head, summary = lines[:-1], lines[-1]
+    assert summary["domain"] == domain and summary["preset"] == "tuned"
+    means = {}
+    for row in head:
+        means.setdefault(float(row["sigma"]), []).append(row["total_reward"])
+    assert len({len(v) for v in means.values()}) == 1 and len(means[next(iter(means))]) == \
+        summary["datasets"]
+    for sg, vals in means.items():
+        assert summary["mean_total_reward"][repr(sg)] == pytest.approx(np.mean(vals))
+    assert summary["chosen_sigma"] == max(means, key=lambda k: np.mean(means[k]))
+    fixed = {k.split(".", 1)[1]: float(v) for k, v in summary["set"].items()}
+    chosen = faces["chosen"]
+    assert chosen == {"sigma": summary["chosen_sigma"], **fixed}
+    for k, v in chosen.items():
+        assert s[k] == v, k
+    # the record ran with the first stage's ψ for V (the preset's at the time)
+    assert s["psi"] == rec["chosen"]["psi"]
+
+
+def test_tuned_preset_applies_the_faces_stage_to_h_ralp_only():
+    entry = paper.TUNED["pendulum"]
+    assert entry["faces"]["chosen"] == {"sigma": 0.2, "sigma_v": 1.0, "psi_faces": 1000.0}
+    s = paper.settings("pendulum", "h-ralp", preset="tuned")
+    assert (s["sigma"], s["sigma_v"], s["psi"], s["psi_faces"]) == (0.2, 1.0, 1000.0, 1000.0)
+    r = paper.settings("pendulum", "ralp", preset="tuned")
+    assert (r["sigma"], r["psi"]) == (1.0, 1000.0) and r.get("sigma_v") is None
+    # an override still wins over the preset
+    o = paper.settings("pendulum", "h-ralp", {"h-ralp.sigma": 1}, preset="tuned")
+    assert o["sigma"] == 1
 
 
 def test_per_run_cv_method_trains_and_records_its_choice():
