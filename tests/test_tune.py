@@ -121,52 +121,70 @@ def test_tuned_preset_is_the_committed_record():
         assert rec["chosen"] == entry["chosen"]
         s = paper.settings(domain, "h-ralp", preset="tuned")
         assert s["psi"] == rec["chosen"]["psi"]
-        faces = entry.get("faces")
-        if faces is None:
+        faces = entry.get("faces", [])
+        if not faces:
             assert s["psi_faces"] == rec["chosen"]["psi_faces"]
-        else:
-            _check_faces_stage(domain, faces, s, rec)
+        before = {}  # what each later stage ran with: the settings chosen before it
+        for stage in faces:
+            if stage["record"].endswith(".jsonl"):
+                _check_width_stage(domain, stage, rec, before)
+            else:
+                _check_psi_faces_stage(domain, stage, rec, before)
+            before.update(stage["chosen"])
+        for k, v in before.items():  # the preset is the last choice of every setting
+            assert s[k] == v, k
         r = paper.settings(domain, "ralp", preset="tuned")
         assert r["psi"] == rec["chosen"]["psi"]
         # RALP differs from the paper preset in ψ only; H-RALP in the tuned settings only
         rp = paper.settings(domain, "ralp", preset="paper")
         assert {k for k in r if r[k] != rp[k]} <= {"psi"}
         p = paper.settings(domain, "h-ralp", preset="paper")
-        allowed = {"psi", "psi_faces"} | set((faces or {}).get("chosen", {}))
+        allowed = {"psi", "psi_faces"}.union(*(st["chosen"] for st in faces))
         assert {k for k in s if s[k] != p[k]} <= allowed
     for domain in paper.PAPER:
         assert paper.settings(domain, "h-alp", preset="tuned") == paper.settings(domain, "h-alp")
 
 
-def _check_faces_stage(domain, faces, s, rec):
-    """The faces' stage (results/tuning/sigma_rollout.py's JSON lines): its last line's choice
-    is the argmax of its own per-data-set rewards, it ran on the first stage's ψ with the
-    preset's fixed settings, and the tuned H-RALP settings are exactly that choice."""
-    lines = [json.loads(x) for x in (ROOT / faces["record"]).read_text().splitlines() if x]
+def _check_width_stage(domain, stage, rec, before):
+    """A width stage (results/tuning/sigma_rollout.py's JSON lines): its last line's choice is
+    the argmax of its own per-data-set rewards, it ran under the preset (the first record's ψ)
+    with the stages before it, and the stage's ``chosen`` is that choice plus its fixed
+    settings."""
+    lines = [json.loads(x) for x in (ROOT / stage["record"]).read_text().splitlines() if x]
     head, summary = lines[:-1], lines[-1]
     assert summary["domain"] == domain and summary["preset"] == "tuned"
-    means = {}
+    rewards = {}
     for row in head:
-        means.setdefault(float(row["sigma"]), []).append(row["total_reward"])
-    assert len({len(v) for v in means.values()}) == 1 and len(means[next(iter(means))]) == \
-        summary["datasets"]
-    for sg, vals in means.items():
+        rewards.setdefault(float(row["sigma"]), []).append(row["total_reward"])
+    assert {len(v) for v in rewards.values()} == {summary["datasets"]}
+    for sg, vals in rewards.items():
         assert summary["mean_total_reward"][repr(sg)] == pytest.approx(np.mean(vals))
-    assert summary["chosen_sigma"] == max(means, key=lambda k: np.mean(means[k]))
+    assert summary["chosen_sigma"] == max(rewards, key=lambda k: np.mean(rewards[k]))
     fixed = {k.split(".", 1)[1]: float(v) for k, v in summary["set"].items()}
-    chosen = faces["chosen"]
-    assert chosen == {"sigma": summary["chosen_sigma"], **fixed}
-    for k, v in chosen.items():
-        assert s[k] == v, k
-    # the record ran with the first stage's ψ for V (the preset's at the time)
-    assert s["psi"] == rec["chosen"]["psi"]
+    assert stage["chosen"] == {"sigma": summary["chosen_sigma"], **fixed}
+    assert all(fixed.get(k, v) == v for k, v in before.items())
 
 
-def test_tuned_preset_applies_the_faces_stage_to_h_ralp_only():
-    entry = paper.TUNED["pendulum"]
-    assert entry["faces"]["chosen"] == {"sigma": 0.2, "sigma_v": 1.0, "psi_faces": 1000.0}
+def _check_psi_faces_stage(domain, stage, rec, before):
+    """A ψ_faces stage (an ``hswarm tune`` record): ran on the first record's ψ alone, with the
+    stages before it as overrides; its choice is the argmin of its recorded scores."""
+    r = json.loads((ROOT / stage["record"]).read_text())
+    assert r["domain"] == domain and r["method"] == "h-ralp"
+    assert r["grid"]["psi"] == [rec["chosen"]["psi"]] == [r["chosen"]["psi"]]
+    over = {k.split(".", 1)[1]: float(v) for k, v in r["overrides"].items()}
+    assert over == {k: v for k, v in before.items() if k != "psi_faces"}
+    table = r["scores"]["psi_faces"]
+    for row in table:
+        sc = [p["score"] for p in r["points"]["psi_faces"] if p["psi_faces"] == row["psi_faces"]]
+        assert row["n"] == len(sc) == r["datasets"] and row["score"] == pytest.approx(np.mean(sc))
+    assert r["chosen"]["psi_faces"] == tune.argmin(table, "psi_faces")
+    assert stage["chosen"] == {"psi_faces": r["chosen"]["psi_faces"]}
+
+
+def test_tuned_preset_applies_the_face_stages_to_h_ralp_only():
     s = paper.settings("pendulum", "h-ralp", preset="tuned")
-    assert (s["sigma"], s["sigma_v"], s["psi"], s["psi_faces"]) == (0.2, 1.0, 1000.0, 1000.0)
+    assert (s["sigma"], s["sigma_v"], s["psi"]) == (0.2, 1.0, 1000.0)
+    assert s["psi_faces"] == pytest.approx(10 ** 3.5)
     r = paper.settings("pendulum", "ralp", preset="tuned")
     assert (r["sigma"], r["psi"]) == (1.0, 1000.0) and r.get("sigma_v") is None
     # an override still wins over the preset

@@ -56,20 +56,29 @@ PRESETS = ("paper", "literal", "tuned")
 # criterion and record in results/tuning/<domain>-h-ralp*.json, checked equal by
 # tests/test_tune.py).  ψ is V's bound (RALP and H-RALP's V: one LP, so one value for both, as
 # the paper prints one ψ per domain); ψ_faces is H-RALP's face LPs' bound.  An entry's "faces"
-# is a second stage, run after the ψ tuning with its ψ: H-RALP's face settings chosen by
-# validation rollouts on the tuning seeds (uses the simulator; record: the script's JSON lines,
-# whose last line holds the choice), applied to H-RALP over "chosen" (V's ψ stays the record's;
-# RALP is untouched).  A domain without an entry is "paper" unchanged.
+# are later stages, each run with the settings before it: H-RALP's face settings chosen by
+# validation rollouts on the tuning seeds (uses the simulator), applied in order to H-RALP over
+# "chosen" (V's ψ stays the first record's; RALP is untouched).  A domain without an entry is
+# "paper" unchanged.
 TUNED_FROM = "results/tuning/{domain}-h-ralp{suffix}.json"
 TUNED: dict[str, dict[str, Any]] = {
-    # hswarm tune pendulum h-ralp (heldout; 3 tuning data sets of 200 episodes, 5 folds), then
-    # results/tuning/sigma_rollout.py pendulum --sigma 0.2,0.3,0.5,1 --datasets 3
-    #     --set h-ralp.sigma_v=1 --set h-ralp.psi_faces=1000   (faces' RBF width; V keeps σ = 1)
+    # hswarm tune pendulum h-ralp (heldout; 3 tuning data sets of 200 episodes, 5 folds)
     "pendulum": {"record": "results/tuning/pendulum-h-ralp.json", "criterion": "heldout",
                  "chosen": {"psi": 1000.0, "psi_faces": 31622.776601683792},
-                 "faces": {"record": "results/tuning/pendulum-sigma-rollout-sigma_v1.jsonl",
-                           "criterion": "rollout",
-                           "chosen": {"sigma": 0.2, "sigma_v": 1.0, "psi_faces": 1000.0}}},
+                 "faces": [
+                     # results/tuning/sigma_rollout.py pendulum --sigma 0.2,0.3,0.5,1
+                     #   --datasets 3 --set h-ralp.sigma_v=1 --set h-ralp.psi_faces=1000
+                     # (the faces' RBF width, V in σ = 1; JSON lines, the last the choice)
+                     {"record": "results/tuning/pendulum-sigma-rollout-sigma_v1.jsonl",
+                      "criterion": "rollout",
+                      "chosen": {"sigma": 0.2, "sigma_v": 1.0, "psi_faces": 1000.0}},
+                     # hswarm tune pendulum h-ralp --criterion rollout --datasets 10
+                     #   --psi 1000 --psi-faces 10^2.5,10^3,10^3.5,10^4
+                     #   --set h-ralp.sigma=0.2 --set h-ralp.sigma_v=1   (ψ_faces at that width)
+                     {"record": "results/tuning/pendulum-h-ralp-faces-sigma0.2-rollout.json",
+                      "criterion": "rollout",
+                      "chosen": {"psi_faces": 3162.2776601683795}},
+                 ]},
     # hswarm tune double_integrator h-ralp --episodes 100 --folds 3 --datasets 2 (heldout)
     "double_integrator": {"record": "results/tuning/double_integrator-h-ralp.json",
                           "criterion": "heldout",
@@ -370,8 +379,8 @@ def settings(domain_name: str, method: str, overrides=None, preset: str = "paper
         out["psi"] = float(chosen["psi"])
         if source == "h-ralp" and chosen.get("psi_faces") is not None:
             out["psi_faces"] = float(chosen["psi_faces"])
-        if source == "h-ralp" and "faces" in TUNED[key]:
-            out.update({k: float(v) for k, v in TUNED[key]["faces"]["chosen"].items()})
+        for stage in TUNED[key].get("faces", []) if source == "h-ralp" else []:
+            out.update({k: float(v) for k, v in stage["chosen"].items()})
     _, common, per = split_overrides(key, overrides)
     out.update(common)
     out.update(per.get(method, {}))
