@@ -134,6 +134,9 @@ class FeatureMap:
         if not np.all(np.isfinite(S)):
             raise ValueError("fit: states hold NaN or infinite values")
         dim = S.shape[1]
+        if self.band is not None and dim % self.blocks:
+            raise ValueError(f"band needs the state in blocks={self.blocks} equal blocks, but it "
+                             f"has {dim} variables")
         mean = S.mean(axis=0) if self.standardize else np.zeros(dim)
         std = S.std(axis=0) if self.standardize else np.ones(dim)
         std = np.where(std > 1e-12 * (1 + np.abs(mean)), std, 1.0)  # constant columns: no scaling
@@ -276,13 +279,29 @@ class QuadraticFeatures:
     Since z is affine in s, the span is every quadratic function of the state: it contains an
     LQ value function ``sᵀPs`` exactly, and ``Q(s, u)`` for every *fixed* action u (a quadratic
     in s), but not a maximum of several such quadratics (see docs/learning.md, "The chain").
+
+    ``band=b`` keeps only the products of *neighbouring sites*: the state is ``blocks`` stacked
+    blocks of one quantity per site (the chain: ``(x_1 … x_N, v_1 … v_N)``, ``blocks=2``),
+    coordinate ``c`` sits at site ``c mod (m / blocks)``, and ``z_i z_j`` is kept when the sites of
+    i and j are at most b apart — ``k`` grows linearly in the number of sites instead of
+    quadratically (the chain at N = 16: 197 features at b = 2 instead of 561).  The span then
+    holds a banded ``sᵀPs`` only: the chain's LQR ``P`` at N = 16 has 5.2% of its Frobenius norm
+    more than 2 sites off the diagonal (1.9% beyond 3).
     """
 
     kind = "quadratic"
 
-    def __init__(self, *, standardize: bool = True, constant: bool = True):
+    def __init__(self, *, standardize: bool = True, constant: bool = True,
+                 band: int | None = None, blocks: int = 1):
+        if band is not None and (int(band) != band or band < 0):
+            raise ValueError(f"band={band!r} is invalid: need None (every product) or an "
+                             "integer >= 0 (sites at most band apart)")
+        if int(blocks) != blocks or blocks < 1:
+            raise ValueError(f"blocks={blocks!r} is invalid: need an integer >= 1")
         self.standardize = bool(standardize)
         self.constant = bool(constant)
+        self.band = None if band is None else int(band)
+        self.blocks = int(blocks)
         self.mean: np.ndarray | None = None
         self.std: np.ndarray | None = None
         self._iu: tuple[np.ndarray, np.ndarray] | None = None
@@ -299,8 +318,7 @@ class QuadraticFeatures:
     def k(self) -> int:
         if self.mean is None:
             raise RuntimeError("QuadraticFeatures is not fitted: k depends on the state size")
-        m = self.mean.size
-        return m * (m + 1) // 2 + m + int(self.constant)
+        return int(self._iu[0].size) + self.mean.size + int(self.constant)
 
     @property
     def constant_index(self) -> int | None:
@@ -314,6 +332,9 @@ class QuadraticFeatures:
         if S.ndim != 2 or S.shape[0] < 2 or not np.all(np.isfinite(S)):
             raise ValueError(f"fit needs finite (n >= 2, state_dim) states, got {S.shape}")
         dim = S.shape[1]
+        if self.band is not None and dim % self.blocks:
+            raise ValueError(f"band needs the state in blocks={self.blocks} equal blocks, but it "
+                             f"has {dim} variables")
         mean = S.mean(axis=0) if self.standardize else np.zeros(dim)
         std = S.std(axis=0) if self.standardize else np.ones(dim)
         self.mean = mean
@@ -322,7 +343,13 @@ class QuadraticFeatures:
         return self
 
     def _prepare(self) -> None:
-        self._iu = np.triu_indices(self.mean.size)
+        m = self.mean.size
+        i, j = np.triu_indices(m)
+        if self.band is not None:  # products of sites at most `band` apart
+            site = np.arange(m) % (m // self.blocks)
+            keep = np.abs(site[i] - site[j]) <= self.band
+            i, j = i[keep], j[keep]
+        self._iu = (i, j)
 
     def project(self, S) -> np.ndarray:
         """The standardised states ``z (n, state_dim)`` (refused beyond :data:`Z_MAX`)."""
@@ -353,18 +380,23 @@ class QuadraticFeatures:
     def to_dict(self) -> dict:
         if self.mean is None:
             raise RuntimeError("QuadraticFeatures is not fitted: nothing to serialise")
-        return {"kind": "quadratic", "standardize": self.standardize, "constant": self.constant,
-                "mean": self.mean.tolist(), "std": self.std.tolist()}
+        out = {"kind": "quadratic", "standardize": self.standardize, "constant": self.constant,
+               "mean": self.mean.tolist(), "std": self.std.tolist()}
+        if self.band is not None:  # absent in full maps: their files stay as they were
+            out.update(band=self.band, blocks=self.blocks)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict) -> QuadraticFeatures:
         try:
-            fm = cls(standardize=data["standardize"], constant=data["constant"])
+            fm = cls(standardize=data["standardize"], constant=data["constant"],
+                     band=data.get("band"), blocks=data.get("blocks", 1))
             fm.mean = np.asarray(data["mean"], dtype=float).reshape(-1)
             fm.std = np.asarray(data["std"], dtype=float).reshape(-1)
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a QuadraticFeatures description ({exc})") from None
-        if fm.mean.shape != fm.std.shape or fm.mean.size < 1 or not np.all(fm.std > 0):
+        if (fm.mean.shape != fm.std.shape or fm.mean.size < 1 or not np.all(fm.std > 0)
+                or fm.mean.size % fm.blocks):
             raise ValueError("not a QuadraticFeatures description (mean/std)")
         fm._prepare()
         return fm

@@ -158,6 +158,33 @@ def test_quadratic_features_hold_the_lq_value_exactly():
     assert np.array_equal(fm.transform_one(S[0]), Phi[0])
 
 
+def test_banded_quadratic_features_keep_neighbouring_sites_only():
+    dom = envs.domain("chain", n=6)
+    P = dom.lqr()["P"]
+    S = np.random.default_rng(4).uniform(-1, 1, (600, 12))
+    fm = QuadraticFeatures(band=1, blocks=2).fit(S)
+    # per site 3 products (x², xv, v²), per neighbouring pair 4: 6*3 + 5*4, + 12 linear + 1
+    assert fm.k == 18 + 20 + 12 + 1
+    i, j = fm._iu
+    assert np.all(np.abs(i % 6 - j % 6) <= 1) and (0, 6) in set(zip(i.tolist(), j.tolist()))
+    Phi = fm.transform(S)
+    site = np.arange(12) % 6
+    Pb = np.where(np.abs(site[:, None] - site[None, :]) <= 1, P, 0.0)
+    Vb = np.einsum("ni,ij,nj->n", S, Pb, S)  # a banded quadratic is in the span ...
+    w, *_ = np.linalg.lstsq(Phi, Vb, rcond=None)
+    assert np.max(np.abs(Phi @ w - Vb)) < 1e-9 * np.abs(Vb).max()
+    x05 = S[:, 0] * S[:, 5]  # ... a product of sites 0 and 5 is not
+    w5, *_ = np.linalg.lstsq(Phi, x05, rcond=None)
+    assert np.max(np.abs(Phi @ w5 - x05)) > 0.1
+    back = feature_map_from_dict(fm.to_dict())
+    assert back.k == fm.k and np.array_equal(back.transform(S[:5]), Phi[:5])
+    assert "band" not in QuadraticFeatures().fit(S).to_dict()  # full maps' files unchanged
+    with pytest.raises(ValueError, match="blocks=2 equal blocks"):
+        QuadraticFeatures(band=1, blocks=2).fit(S[:, :11])
+    with pytest.raises(ValueError, match="band=-1"):
+        QuadraticFeatures(band=-1)
+
+
 def test_h_alp_learns_on_the_two_mass_chain():
     from hswarm.lab import paper
 

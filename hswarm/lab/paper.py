@@ -117,6 +117,9 @@ METHOD_KEYS: dict[str, str] = {
     "max_actions": "ralp: largest action set searched exhaustively per decision",
     "features": "'rbf' (the paper's: grid, sigma, pca) or 'quadratic' (constant, linear and "
                 "quadratic monomials of the standardised state; the chain's, issue 15)",
+    "quad_band": "quadratic features: keep the products of sites at most this far apart "
+                 "(None: every product; the chain at N = 16 uses 2)",
+    "quad_blocks": "quadratic features: the state's blocks of one quantity per site (chain: 2)",
 }
 
 # Settings named otherwise than their LPOptions field (the other LP settings share the name).
@@ -270,7 +273,8 @@ BICYCLE = DomainSettings(
 
 # ----------------------------------------------------------------------------- issue 15
 # Not in the paper: N masses on springs, 8 bits per actuator (d = 8N), an exact LQ optimum.
-_QUAD = {"features": "quadratic", "grid": None, "sigma": None, "pca": None}
+_QUAD = {"features": "quadratic", "grid": None, "sigma": None, "pca": None,
+         "quad_band": None, "quad_blocks": 2}  # the state is (x_1 … x_N, v_1 … v_N)
 CHAIN = DomainSettings(
     name="chain",
     section="issue 15 (not in the paper)",
@@ -429,8 +433,9 @@ def feature_map(s: Mapping[str, Any]) -> FeatureMap | QuadraticFeatures:
     """The (unfitted) feature map of resolved settings (``features``: ``"rbf"``, the default,
     or ``"quadratic"``)."""
     kind = s.get("features") or "rbf"
-    if kind == "quadratic":
-        return QuadraticFeatures(standardize=bool(s["standardize"]))
+    if kind == "quadratic":  # quad_band: products of sites at most that far apart (None: all)
+        return QuadraticFeatures(standardize=bool(s["standardize"]), band=s.get("quad_band"),
+                                 blocks=int(s.get("quad_blocks") or 1))
     if kind != "rbf":
         raise ValueError(f"features={kind!r} is unknown: use 'rbf' or 'quadratic'")
     return FeatureMap(grid=[tuple(g) for g in s["grid"]], sigma=float(s["sigma"]),
