@@ -16,7 +16,7 @@ from .chain import Chain
 from .double_integrator import DoubleIntegrator
 from .gym_envs import ENV_IDS
 from .pendulum import Pendulum
-from .sampling import EvalResult, evaluate, random_episodes
+from .sampling import EvalResult, evaluate, policy_episodes, random_episodes
 
 __all__ = [
     "DOMAINS",
@@ -31,5 +31,6 @@ __all__ = [
     "domain",
     "evaluate",
     "random_episodes",
+    "policy_episodes",
     "register_domain",
 ]

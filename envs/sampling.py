@@ -3,6 +3,8 @@
 * :func:`random_episodes` runs ``n_episodes`` random-action episodes in lock-step (paper §6:
   training samples "collected in advance from random episodes") and returns
   :class:`hswarm.samples.Samples` with actions as vertex indices of ``domain.code``.
+* :func:`policy_episodes` does the same with a policy's bits, each flipped with a probability
+  (samples around a learned policy; not in the paper).
 * :func:`evaluate` runs ``n_runs`` copies of a controller in lock-step from the test start until
   each terminates or reaches the step limit (paper §6: total accumulated reward per run).
 
@@ -22,7 +24,8 @@ from hswarm.samples import Samples
 from .base import BaseDomain
 from .base import domain as make_domain
 
-__all__ = ["random_episodes", "evaluate", "EvalResult", "as_controller", "bits_decoder"]
+__all__ = ["random_episodes", "policy_episodes", "evaluate", "EvalResult", "as_controller",
+           "bits_decoder"]
 
 
 def _as_domain(dom) -> BaseDomain:
@@ -49,24 +52,64 @@ def random_episodes(domain, n_episodes: int, rng: np.random.Generator,
     dom = _as_domain(domain)
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rng must be a numpy.random.Generator (np.random.default_rng(seed))")
+    code = dom.code
+    values = _vertex_values(code)
+
+    def act(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if code.wide:  # 2^d does not fit an int64: uniform random bits (= a uniform vertex)
+            bits = code.random_bits(rng, len(S))
+            return code.vertex_of(bits), code.values_of(bits)
+        a = rng.integers(0, code.n_actions, size=len(S))  # uniform random vertex
+        return a, values(a)
+
+    return _episodes(dom, n_episodes, rng, act, max_steps)
+
+
+def policy_episodes(domain, n_episodes: int, rng: np.random.Generator, policy,
+                    explore: float = 0.05, max_steps: int | None = None) -> Samples:
+    """Samples from ``n_episodes`` episodes of ``policy`` with every bit flipped with probability
+    ``explore`` (not in the paper: the chain's samples around a learned policy, issue 15).
+
+    ``policy`` has ``select_batch(S) -> bits (n, d)`` (an :class:`hswarm.policy.HPolicy`).
+    Starts, lengths and ordering are those of :func:`random_episodes`; ``explore = 1/2`` gives
+    uniformly random vertices again, ``explore = 0`` the policy's own actions.
+    """
+    dom = _as_domain(domain)
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError("rng must be a numpy.random.Generator (np.random.default_rng(seed))")
+    if not 0 <= explore <= 1:
+        raise ValueError(f"explore={explore!r} is invalid: need a probability in [0, 1]")
+    if not hasattr(policy, "select_batch"):
+        raise TypeError(f"policy must have select_batch(S) -> bits, got {type(policy).__name__}")
+    code = dom.code
+
+    def act(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        bits = np.asarray(policy.select_batch(S), dtype=np.uint8)
+        if bits.shape != (len(S), code.d):
+            raise ValueError(f"the policy returned bits shaped {bits.shape}; expected "
+                             f"({len(S)}, {code.d})")
+        bits = bits ^ (rng.random(bits.shape) < explore).astype(np.uint8)
+        return code.vertex_of(bits), code.values_of(bits)
+
+    return _episodes(dom, n_episodes, rng, act, max_steps)
+
+
+def _episodes(dom: BaseDomain, n_episodes: int, rng: np.random.Generator,
+              act: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+              max_steps: int | None) -> Samples:
+    """The lock-step episode loop of the samplers: ``act(S) -> (vertices, actions)``."""
     n = BaseDomain._check_n(n_episodes)
     T = dom.train_max_steps if max_steps is None else int(max_steps)
     if T < 1:
         raise ValueError(f"max_steps={max_steps!r} is invalid: need >= 1")
     code = dom.code
-    values = _vertex_values(code)
     S = dom.training_starts(rng, n)
     ep = np.arange(n)
     parts: list[tuple] = []
     for t in range(T):
         if ep.size == 0:
             break
-        if code.wide:  # 2^d does not fit an int64: uniform random bits (= a uniform vertex)
-            bits = code.random_bits(rng, ep.size)
-            a, u = code.vertex_of(bits), code.values_of(bits)
-        else:
-            a = rng.integers(0, code.n_actions, size=ep.size)  # uniform random vertex
-            u = values(a)
+        a, u = act(S)
         S2, r, term = dom.step(S, u, rng=rng)
         parts.append((ep, np.full(ep.size, t), S, a, r, S2, term))
         if term.any():

@@ -200,6 +200,55 @@ def test_h_alp_learns_on_the_two_mass_chain():
     assert zero.total_reward[0] < res.total_reward[0] <= dom.lqr()["total_reward"]
 
 
+class Bits:
+    """A policy that always picks the same bits (``select_batch`` form)."""
+
+    def __init__(self, bits):
+        self.bits = np.asarray(bits, dtype=np.uint8)
+
+    def select_batch(self, S):
+        return np.tile(self.bits, (len(S), 1))
+
+
+def test_policy_episodes_flip_the_policys_bits_with_the_given_probability():
+    dom = envs.domain("chain", n=2)
+    code = dom.code
+    fixed = np.r_[np.ones(8, np.uint8), np.zeros(8, np.uint8)]
+    own = envs.policy_episodes(dom, 20, np.random.default_rng(0), Bits(fixed), explore=0.0)
+    assert len(own) > 100 and np.all(code.bits_of(own.a) == fixed)  # its own actions
+    again = envs.random_episodes(dom, 20, np.random.default_rng(0))
+    assert np.array_equal(own.s[0], again.s[0])  # the same training starts
+    noisy = envs.policy_episodes(dom, 40, np.random.default_rng(1), Bits(fixed), explore=0.2)
+    flipped = (code.bits_of(noisy.a) != fixed).mean()
+    assert 0.17 < flipped < 0.23
+    # rewards and next states are the domain's for the actions taken
+    s2, r, _ = dom.step(noisy.s, code.values_of(code.bits_of(noisy.a)))
+    assert np.allclose(s2, noisy.s2) and np.allclose(r[~noisy.done], noisy.r[~noisy.done])
+    with pytest.raises(ValueError, match="explore=1.5"):
+        envs.policy_episodes(dom, 2, np.random.default_rng(0), Bits(fixed), explore=1.5)
+    with pytest.raises(ValueError, match=r"bits shaped \(\d+, 3\)"):
+        envs.policy_episodes(dom, 2, np.random.default_rng(0), Bits([1, 0, 1]))
+
+
+def test_h_alp_refine_adds_rounds_of_samples_around_its_policy():
+    from hswarm.lab import paper
+
+    dom = paper.make_domain("chain", {"n": 2})
+    samples = paper.collect(dom, 30, 0, 0)
+    s = paper.settings("chain", "h-alp-refine", {"n": 2, "rounds": 2})
+    assert s["quad_band"] == 1 and s["explore"] == 0.05
+    policy, info = paper.train(dom, "h-alp-refine", samples, s, np.random.default_rng(0))
+    assert policy.method == "h-alp-refine" and policy.summary["rounds"] == 2
+    assert info["n_lps"] == 3 * 31  # three H-ALP solves: 1 joint + 2 x 15 trivial each
+    assert info["n_samples"] > 2.5 * len(samples)  # two more rounds of 30 episodes
+    res = envs.evaluate(dom, policy, 1)
+    zero = envs.evaluate(dom, Act(lambda S: 0 * S[:, :2]), 1)
+    assert res.balanced[0] and res.total_reward[0] > zero.total_reward[0]
+    for bad, match in (({"rounds": -1}, "rounds=-1"), ({"explore": 0.0}, "explore=0.0")):
+        with pytest.raises(ValueError, match=match):
+            paper.train(dom, "h-alp-refine", samples, dict(s, **bad))
+
+
 def test_experiment_references_and_lockstep_fallback():
     from hswarm.lab import experiment, lockstep
 

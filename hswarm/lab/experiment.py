@@ -58,7 +58,7 @@ PAPER_CLAIMS = {
 }
 # Methods by default where the default set does not apply (chain: no exhaustive RALP over
 # 2^(8N) actions, no P&L-2011 features for it).
-DOMAIN_METHODS = {"chain": ("h-alp", "h-ralp", "random-weights", "uniform")}
+DOMAIN_METHODS = {"chain": ("h-alp", "h-ralp", "h-alp-refine", "random-weights", "uniform")}
 
 
 # ============================================================================ configuration

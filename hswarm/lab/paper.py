@@ -117,6 +117,10 @@ METHOD_KEYS: dict[str, str] = {
     "max_actions": "ralp: largest action set searched exhaustively per decision",
     "features": "'rbf' (the paper's: grid, sigma, pca) or 'quadratic' (constant, linear and "
                 "quadratic monomials of the standardised state; the chain's, issue 15)",
+    "rounds": "h-alp-refine: rounds of new samples around the current policy (each as many "
+              "episodes as the run's)",
+    "explore": "h-alp-refine: probability of flipping each of the policy's bits in those "
+               "rounds",
     "quad_band": "quadratic features: keep the products of sites at most this far apart "
                  "(None: every product; the chain at N = 16 uses 2)",
     "quad_blocks": "quadratic features: the state's blocks of one quantity per site (chain: 2)",
@@ -143,6 +147,8 @@ _LP_DEFAULTS: dict[str, Any] = {
     "svd_rank": None,
     "full": False,
     "perturb": None,
+    "rounds": 3,  # h-alp-refine only
+    "explore": 0.05,  # h-alp-refine only
     "backend": "highs",
     "presolve": False,
     # Constraint generation solves the same LP (it stops only when no sample constraint is
@@ -184,6 +190,9 @@ class DomainSettings:
     methods: dict[str, dict[str, Any]]
     presets: dict[str, dict[str, Any]] = field(default_factory=dict)
     notes: dict[str, str] = field(default_factory=dict)
+    # what `hswarm run DOMAIN` trains without --policy: method and training episodes
+    run_method: str = "h-alp"
+    run_episodes: int = 50
 
 
 # ----------------------------------------------------------------------------- §6.1
@@ -280,7 +289,11 @@ CHAIN = DomainSettings(
     section="issue 15 (not in the paper)",
     env={},
     methods={
-        "h-alp": dict(_QUAD),
+        # constraint generation off: H-ALP's joint LP at N = 8 (4 276 x 306, dense) took 146.5 s
+        # with it and 53.0 s without, side by side (the trivial LPs 1.6 vs 1.8 s)
+        "h-alp": dict(_QUAD, constraint_generation=False),
+        # four H-ALP solves per run: neighbouring sites' products only (k = 69 at N = 8, not 153)
+        "h-alp-refine": dict(_QUAD, constraint_generation=False, quad_band=1),
         "h-ralp": dict(_QUAD, psi=1000.0),
         "ralp": dict(_QUAD, psi=1000.0),
     },
@@ -291,7 +304,11 @@ CHAIN = DomainSettings(
         "psi": "not tuned: an L1 bound loose enough for the quadratic value function's weights "
         "at N = 2..16 (the LQ V*(test start) is 5 to 50)",
         "objective": _OBJECTIVE_NOTE,
+        "run": "hswarm run chain trains h-alp-refine on 100 episodes per round: H-ALP from "
+        "uniformly random samples does not keep the chain in its box at N = 8 (results/chain)",
     },
+    run_method="h-alp-refine",
+    run_episodes=100,
 )
 
 PAPER: dict[str, DomainSettings] = {
@@ -528,6 +545,40 @@ def train_h_ralp(domain, samples: Samples, s: Mapping[str, Any], rng=None, *, fm
     return res.policy, _info(t0, res, samples, fmap)
 
 
+
+def train_h_alp_refine(domain, samples: Samples, s: Mapping[str, Any], rng=None):
+    """H-ALP, then ``rounds`` rounds of new samples around its own policy (not in the paper).
+
+    Each round runs as many training episodes as ``samples`` holds, acting with the current
+    policy's bits, each flipped with probability ``explore`` (:func:`envs.policy_episodes`),
+    adds them to the samples and solves H-ALP again on all of them.  Why (issue 15, the chain):
+    from uniformly random actions a face's constraint ``H_ix(s) ≥ r + γV(s')`` carries the
+    other d − 1 bits' random cost, and on the chain at N = 8 that noise (the other actuators'
+    −Σu², std ≈ 0.8) buries the value of one bit (≈ 0.04 for a wrong sign near the optimum);
+    around a policy the other bits are mostly the policy's own.  The data budget is
+    ``(rounds + 1) ×`` the run's episodes, which ``info['n_samples']`` reports.
+    """
+    rounds, explore = s.get("rounds"), s.get("explore")
+    if rounds is None or int(rounds) != rounds or rounds < 0:
+        raise ValueError(f"h-alp-refine rounds={rounds!r} is invalid: need an integer >= 0")
+    if explore is None or not 0 < float(explore) <= 0.5:
+        raise ValueError(f"h-alp-refine explore={explore!r} is invalid: need a bit-flip "
+                         "probability in (0, 0.5]")
+    rng = np.random.default_rng(0) if rng is None else rng
+    t0 = time.perf_counter()
+    n_episodes = int(episode_ids(samples)[-1]) + 1 if len(samples) else 0
+    policy, info = train_h_alp(domain, samples, s, rng)
+    lp_seconds, n_lps = info["lp_seconds"], info["n_lps"]
+    for _ in range(int(rounds)):
+        new = envs.policy_episodes(domain, n_episodes, rng, policy, float(explore))
+        samples = Samples.concatenate([samples, new])
+        policy, info = train_h_alp(domain, samples, s, rng)
+        lp_seconds, n_lps = lp_seconds + info["lp_seconds"], n_lps + info["n_lps"]
+    policy.method = "h-alp-refine"
+    policy.summary = dict(policy.summary, rounds=int(rounds), explore=float(explore))
+    info = dict(info, train_seconds=time.perf_counter() - t0, lp_seconds=lp_seconds,
+                n_lps=n_lps, n_samples=len(samples))
+    return policy, info
 
 # ============================================================================= cross-validation
 # Shared by ``hswarm tune`` (hswarm.lab.tune, one choice per domain on tuning seeds) and the
@@ -816,6 +867,7 @@ def describe(policy, **fields) -> None:
 
 
 register_method("h-ralp-cv", train_h_ralp_cv, settings_of="h-ralp", solves_lps=True)
+register_method("h-alp-refine", train_h_alp_refine, settings_of="h-alp", solves_lps=True)
 
 
 def train_random_orthonormal(domain, samples: Samples, s: Mapping[str, Any], rng=None,
