@@ -1,7 +1,9 @@
 """The chain's table and figure across N from the per-N sweeps (issue 15).
 
-Each N is one ``hswarm experiment chain --set n=N`` sweep in ``results/chain/n<N>/``; this
-script reads their ``summary.csv``/``runs.csv`` and adds, per N, the references computed here:
+Each N is one ``hswarm experiment chain --set n=N`` sweep in ``results/chain/n<N>/`` (and
+``n<N>-<label>/`` for methods swept apart, e.g. ``n8-refine``; a method found in several is
+read from the last in name order); this script reads their ``summary.csv``/``runs.csv`` (k from
+each sweep's recorded settings) and adds, per N, the references computed here:
 the discounted LQR's and the quantised LQR's 200-step total reward from the test start
 (``envs.domain("chain", n=N).lqr()``), the open loop (u = 0), the LP sizes (from the runs' sample
 counts and k, the sizes :mod:`hswarm.alp` builds), and the action-selection cost: one H
@@ -27,7 +29,7 @@ from hswarm.policy import HPolicy
 
 HERE = Path(__file__).resolve().parent
 NS = (2, 4, 8, 16)
-METHODS = ("h-alp", "h-ralp", "random-weights", "uniform")
+METHODS = ("h-alp", "h-ralp", "h-alp-refine", "random-weights", "uniform")
 
 
 def open_loop(dom) -> float:
@@ -67,25 +69,44 @@ def selection_cost(dom, reps: int = 2000) -> dict:
             "enum_seconds_per_decision": per_action * float(2**dom.code.d)}
 
 
-def read_summary(n: int) -> dict:
-    path = HERE / f"n{n}" / "summary.csv"
-    if not path.exists():
-        return {}
-    rows = list(csv.DictReader(open(path)))
-    runs = list(csv.DictReader(open(HERE / f"n{n}" / "runs.csv")))
+def sweep_dirs(n: int) -> list[Path]:
+    """``n<N>/`` and ``n<N>-<label>/`` sweeps of one N, in name order."""
+    return sorted(p for p in HERE.glob(f"n{n}*") if p.is_dir() and (p / "summary.csv").exists()
+                  and p.name.split("-")[0] == f"n{n}")
+
+
+def sweep_k(path: Path, n: int) -> dict[str, int]:
+    """Features per method of one sweep (its meta.json's settings: full or banded quadratic)."""
+    meta = json.loads((path / "meta.json").read_text()) if (path / "meta.json").exists() else {}
     out = {}
-    for r in rows:
-        if not r["episodes"]:
-            continue
-        samples = [int(x["n_samples"]) for x in runs if x["method"] == r["method"]]
-        out[r["method"]] = {
-            "episodes": int(r["episodes"]), "n": int(r["n"]), "mean": float(r["mean"]),
-            "ci95": float(r["ci95"]) if r["ci95"] not in ("", "nan") else math.nan,
-            "frac_limit": float(r["frac_limit"]), "lp_failures": int(r["lp_failures"]),
-            "train_seconds": float(r["mean_train_seconds"]),
-            "lp_seconds": float(r["mean_lp_seconds"]) if r["mean_lp_seconds"] else math.nan,
-            "n_samples": float(np.mean(samples)) if samples else math.nan,
-        }
+    for meth, s in (meta.get("settings") or {}).items():
+        band = s.get("quad_band") if isinstance(s, dict) else None
+        fm = QuadraticFeatures(band=band, blocks=2).fit(np.random.default_rng(0).normal(
+            size=(4, 2 * n)))
+        out[meth] = fm.k
+    return out
+
+
+def read_summary(n: int) -> dict:
+    out = {}
+    for path in sweep_dirs(n):
+        rows = list(csv.DictReader(open(path / "summary.csv")))
+        runs = list(csv.DictReader(open(path / "runs.csv")))
+        ks = sweep_k(path, n)
+        for r in rows:
+            if not r["episodes"]:
+                continue
+            samples = [int(x["n_samples"]) for x in runs if x["method"] == r["method"]]
+            out[r["method"]] = {
+                "sweep": path.name,
+                "episodes": int(r["episodes"]), "n": int(r["n"]), "mean": float(r["mean"]),
+                "ci95": float(r["ci95"]) if r["ci95"] not in ("", "nan") else math.nan,
+                "frac_limit": float(r["frac_limit"]), "lp_failures": int(r["lp_failures"]),
+                "train_seconds": float(r["mean_train_seconds"]),
+                "lp_seconds": float(r["mean_lp_seconds"]) if r["mean_lp_seconds"] else math.nan,
+                "n_samples": float(np.mean(samples)) if samples else math.nan,
+                "k": ks.get(r["method"]),
+            }
     return out
 
 
@@ -114,25 +135,28 @@ def main() -> None:
     for n in NS:
         dom = envs.domain("chain", n=n)
         ref = dom.lqr()
-        k = (2 * n) * (2 * n + 1) // 2 + 2 * n + 1
+        methods = read_summary(n)
+        m = methods.get("h-alp") or methods.get("h-ralp")
+        k = (m or {}).get("k") or (2 * n) * (2 * n + 1) // 2 + 2 * n + 1  # the sweep's, or full
         row = {"N": n, "d": dom.code.d, "actions": f"2^{dom.code.d}", "k": k,
+               "k_refine": (methods.get("h-alp-refine") or {}).get("k"),
                "lqr": ref["total_reward"], "lqr_quantised": ref["total_reward_quantised"],
                "open_loop": open_loop(dom), "fail_reward": dom.fail_reward,
-               **selection_cost(dom), "methods": read_summary(n)}
-        m = row["methods"].get("h-alp") or row["methods"].get("h-ralp")
+               **selection_cost(dom), "methods": methods}
         row["lp_sizes"] = lp_sizes(m["n_samples"], k, dom.code.d) if m else None
-        est = HERE / f"lp_time_n{n}.json"  # a size not swept: the LPs' measured sizes and times
-        if est.exists():
-            e = json.loads(est.read_text())
+        ests = sorted(HERE.glob(f"lp_time_n{n}*.json"))  # the LPs' measured sizes and times
+        if ests:
+            e = json.loads(ests[-1].read_text())
             row["lp_estimate"] = e
             row["lp_sizes"] = row["lp_sizes"] or lp_sizes(e["n_samples"], k, dom.code.d)
         table.append(row)
     (HERE / "table.json").write_text(json.dumps(table, indent=1) + "\n")
 
     lines = [
-        "| N | d (actions) | k | episodes | runs | H-ALP | H-RALP | LQR | quantised LQR | "
-        "open loop | uniform | random weights | H-ALP / LQR cost | H-RALP / LQR cost |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| N | d (actions) | k | episodes | runs | H-ALP | H-RALP | H-ALP-refine (k) | LQR | "
+        "quantised LQR | open loop | uniform | random weights | H-ALP / LQR cost | "
+        "H-RALP / LQR cost | refine / LQR cost |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in table:
         ms = r["methods"]
@@ -147,13 +171,14 @@ def main() -> None:
         runs = sorted({m["n"] for m in ms.values()}) or ["–"]
         eps = sorted({m["episodes"] for m in ms.values()}) or ["–"]
         ratio = {m: (f"{ms[m]['mean'] / r['lqr']:.2f}x" if m in ms else "–")
-                 for m in ("h-alp", "h-ralp")}
+                 for m in ("h-alp", "h-ralp", "h-alp-refine")}
+        refine = cell("h-alp-refine") + (f" ({r['k_refine']})" if r["k_refine"] else "")
         lines.append(
             f"| {r['N']} | {r['d']} (2^{r['d']}) | {r['k']} | {','.join(map(str, eps))} | "
-            f"{','.join(map(str, runs))} | {cell('h-alp')} | {cell('h-ralp')} | "
+            f"{','.join(map(str, runs))} | {cell('h-alp')} | {cell('h-ralp')} | {refine} | "
             f"{r['lqr']:.2f} | {r['lqr_quantised']:.2f} | {r['open_loop']:.2f} | "
             f"{cell('uniform')} | {cell('random-weights')} | {ratio['h-alp']} | "
-            f"{ratio['h-ralp']} |")
+            f"{ratio['h-ralp']} | {ratio['h-alp-refine']} |")
     lines += ["", "| N | LPs H-ALP (rows x cols) | LPs H-RALP | train s H-ALP | "
               "train s H-RALP | one H decision | enumeration of 2^d (estimate) |",
               "|---|---|---|---|---|---|---|"]
@@ -191,7 +216,8 @@ def plot(table) -> None:
                               ("lqr_quantised", "LQR quantised", ":", "k"),
                               ("open_loop", "open loop (u = 0)", "-", "0.5")):
         ax.plot(N, [-r[key] for r in table], ls=ls, color=col, label=lab)
-    for meth, lab in (("h-alp", "H-ALP"), ("h-ralp", "H-RALP"), ("uniform", "uniform"),
+    for meth, lab in (("h-alp", "H-ALP"), ("h-ralp", "H-RALP"), ("h-alp-refine", "H-ALP-refine"),
+                      ("uniform", "uniform"),
                       ("random-weights", "random weights")):
         pts = [(r["N"], r["methods"][meth]) for r in table if meth in r["methods"]]
         if not pts:
