@@ -47,3 +47,22 @@ def test_a_wide_code_swarm_records_exact_vertices(tmp_path) -> None:
     assert len(s) == 60 and s.a.dtype == object
     assert max(s.a) >= 2**63  # explored vertices with the top bit set survive exactly
     assert all(0 <= int(a) < 2**64 for a in s.a)
+
+
+def test_hswarm_run_chain_trains_the_refined_policy_by_default(tmp_path) -> None:
+    """Without --policy, ``hswarm run chain`` trains the chain's ``run_method`` (h-alp-refine,
+    100 episodes per round); ``--episodes`` changes the rounds' size, other domains keep H-ALP."""
+    out, pol = tmp_path / "s.json", tmp_path / "p.npz"
+    r = hswarm("run", "chain", "--set", "n=2", "--agents", "2", "--episodes", "20",
+               "--json", str(out), "--save-policy", str(pol), timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "trained h-alp-refine for chain" in r.stdout, r.stdout
+    s = json.loads(out.read_text())
+    assert s["steps"] == 200 and not s["terminated"] and s["agreement"] == 1.0
+    assert "active_dimensions" in s
+
+    from hswarm.artifact import load_policy
+
+    p = load_policy(pol)
+    assert p.summary["rounds"] == 3 and p.summary["episodes"] == 20
+    assert p.summary["n_samples"] > 3 * 20 * 10  # four rounds' worth of 20 episodes
