@@ -134,9 +134,6 @@ class FeatureMap:
         if not np.all(np.isfinite(S)):
             raise ValueError("fit: states hold NaN or infinite values")
         dim = S.shape[1]
-        if self.band is not None and dim % self.blocks:
-            raise ValueError(f"band needs the state in blocks={self.blocks} equal blocks, but it "
-                             f"has {dim} variables")
         mean = S.mean(axis=0) if self.standardize else np.zeros(dim)
         std = S.std(axis=0) if self.standardize else np.ones(dim)
         std = np.where(std > 1e-12 * (1 + np.abs(mean)), std, 1.0)  # constant columns: no scaling
