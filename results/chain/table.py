@@ -18,6 +18,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -199,6 +200,10 @@ def main() -> None:
             f"{secs('h-ralp')} | {r['h_decision_seconds'] * 1e6:.0f} µs ({r['d']} comparisons) | "
             f"{years(r['enum_seconds_per_decision'])} "
             f"({r['enum_seconds_per_action'] * 1e9:.0f} ns x 2^{r['d']}) |")
+    load = os.getloadavg()[0]
+    lines += ["", "(one H decision and the enumeration's per-action cost measured by this script "
+              f"at load average {load:.1f} on the machine's 2 cores; training times are the "
+              "sweeps'.)"]
     (HERE / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     plot(table)
