@@ -50,8 +50,6 @@ def random_episodes(domain, n_episodes: int, rng: np.random.Generator,
     Samples are ordered episode by episode, in time order within each.
     """
     dom = _as_domain(domain)
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError("rng must be a numpy.random.Generator (np.random.default_rng(seed))")
     code = dom.code
     values = _vertex_values(code)
 
@@ -75,8 +73,6 @@ def policy_episodes(domain, n_episodes: int, rng: np.random.Generator, policy,
     uniformly random vertices again, ``explore = 0`` the policy's own actions.
     """
     dom = _as_domain(domain)
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError("rng must be a numpy.random.Generator (np.random.default_rng(seed))")
     if not 0 <= explore <= 1:
         raise ValueError(f"explore={explore!r} is invalid: need a probability in [0, 1]")
     if not hasattr(policy, "select_batch"):
@@ -98,6 +94,8 @@ def _episodes(dom: BaseDomain, n_episodes: int, rng: np.random.Generator,
               act: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
               max_steps: int | None) -> Samples:
     """The lock-step episode loop of the samplers: ``act(S) -> (vertices, actions)``."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError("rng must be a numpy.random.Generator (np.random.default_rng(seed))")
     n = BaseDomain._check_n(n_episodes)
     T = dom.train_max_steps if max_steps is None else int(max_steps)
     if T < 1:

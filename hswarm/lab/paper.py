@@ -545,7 +545,6 @@ def train_h_ralp(domain, samples: Samples, s: Mapping[str, Any], rng=None, *, fm
     return res.policy, _info(t0, res, samples, fmap)
 
 
-
 def train_h_alp_refine(domain, samples: Samples, s: Mapping[str, Any], rng=None):
     """H-ALP, then ``rounds`` rounds of new samples around its own policy (not in the paper).
 
@@ -579,6 +578,7 @@ def train_h_alp_refine(domain, samples: Samples, s: Mapping[str, Any], rng=None)
     info = dict(info, train_seconds=time.perf_counter() - t0, lp_seconds=lp_seconds,
                 n_lps=n_lps, n_samples=len(samples))
     return policy, info
+
 
 # ============================================================================= cross-validation
 # Shared by ``hswarm tune`` (hswarm.lab.tune, one choice per domain on tuning seeds) and the
