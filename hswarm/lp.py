@@ -18,7 +18,9 @@ reformulations, each with its inverse (``recover``) so a solution maps back to t
 * :class:`L1Split` — ``Σ_{j∈J} |x_j| ≤ ψ`` (RALP) as ``x_J = p − q, p, q ≥ 0, Σp + Σq ≤ ψ``;
 * :class:`OrthonormalBasis` — features ``Ψ = Φ T`` with orthonormal columns on the samples,
   weights ``w = T u``;
-* :func:`constraint_generation` — the same LP solved on a growing subset of its rows.
+* :func:`constraint_generation` — the same LP solved on a growing subset of its rows; with
+  ``LPOptions(warm_start=True)`` and HiGHS, one solver object keeps its basis between rounds and
+  the dual simplex restarts from it after the new rows are added (:class:`_WarmHighs`).
 """
 
 from __future__ import annotations
@@ -312,7 +314,14 @@ class LPOptions:
       violated (``None``: ``max(cols, 100)``), starting from ``cg_init`` rows (``None``:
       ``max(4·cols, 1000)``), until no row is violated by more than ``cg_tol`` (relative to
       max |h|); ``cg_bound`` is the temporary box keeping the subset LPs bounded,
-      ``cg_max_rounds`` the round limit.
+      ``cg_max_rounds`` the round limit;
+    * ``warm_start`` — constraint generation with ``backend="highs"`` keeps one HiGHS model
+      (``highspy``) and re-solves it from the previous round's optimal basis after adding the
+      new rows (the basis stays dual feasible, so the dual simplex needs only the iterations the
+      new rows cost) instead of building and solving each round's LP from scratch (2.5-4x
+      faster on the L1-bounded face LPs, docs/learning.md).  Same LP and the same stopping rule,
+      hence the same optimal value; where the optimum is not unique the two paths may stop at
+      different optimal vertices.  Ignored by Clarabel and by direct solves.
 
     Formulation (change which LP):
 
@@ -343,6 +352,7 @@ class LPOptions:
     cg_tol: float = 1e-7
     cg_bound: float = 1e6
     cg_max_rounds: int = 200
+    warm_start: bool = True
     # ---------------------------------------------------------------- formulation
     nonneg: bool = False
     weight_bound: float | None = None
@@ -356,7 +366,8 @@ class LPOptions:
     # change them.  ``backend`` is not among them: an interior point and a simplex return
     # different points of a non-unique optimal face, at different accuracy.
     SAME_LP: ClassVar[frozenset[str]] = frozenset(
-        {"constraint_generation", "cg_threshold", "cg_init", "cg_add", "jobs", "presolve"})
+        {"constraint_generation", "cg_threshold", "cg_init", "cg_add", "jobs", "presolve",
+         "warm_start"})
 
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
@@ -376,6 +387,7 @@ class LPOptions:
         set_("cg_tol", _real("cg_tol", self.cg_tol, positive=False))
         set_("cg_bound", _real("cg_bound", self.cg_bound))
         set_("cg_max_rounds", _count("cg_max_rounds", self.cg_max_rounds, least=0))
+        set_("warm_start", _flag("warm_start", self.warm_start))
         set_("nonneg", _flag("nonneg", self.nonneg))
         set_("weight_bound", _real("weight_bound", self.weight_bound, optional=True))
         if self.objective not in OBJECTIVES:
@@ -592,6 +604,8 @@ class LPStats:
     rounds: int = 0
     active_rows: int = 0
     round_seconds: list[float] = field(default_factory=list)  # per constraint-generation solve
+    warm_retries: int = 0  # warm-started rounds not optimal from the basis, re-run from scratch
+    warm_fallbacks: int = 0  # ... and not optimal then either: solved cold (scipy) from there on
 
 
 def _solve_with(options: LPOptions, c, A, b, bounds) -> LPResult:
@@ -662,12 +676,31 @@ def constraint_generation(
     n_add = options.cg_add or max(n_z, 100)
     tol = options.cg_tol * max(1.0, float(np.abs(h).max()))
     Gs = sp.csr_matrix(G) if sp.issparse(G) else G
-    seconds, iters, rounds, per_round = 0.0, 0, 0, []
+    seconds, iters, rounds, per_round, fallbacks = 0.0, 0, 0, [], 0
+    warm = _WarmHighs(c, bounds, options) if _warm(options) else None
+    if warm is not None and extra:
+        warm.add_rows(extra[0], -np.inf, extra[1])  # Σp + Σq ≤ ψ
+    new = np.flatnonzero(active)
+    retries = 0
     while True:
-        idx = np.flatnonzero(active)
-        A = sp.vstack([-rows(G[idx])] + ([sp.csr_matrix(extra[0])] if extra else []))
-        b = np.concatenate([-h[idx]] + ([extra[1]] if extra else []))
-        res = _solve_with(options, c, A, b, bounds)
+        res = None
+        if warm is not None:  # only the new rows enter; the solver restarts from its basis
+            warm.add_rows(rows(G[new]), h[new], np.inf)
+            try:
+                res = warm.solve()
+                # trust, but check: a rerun after lost accuracy has returned "optimal" with an
+                # active row 0.005 short (pendulum, tests/test_mdp_lp.py); the cold path's
+                # solutions hold their rows to ~1e-7
+                if np.max(h[active] - Gs[active] @ recover(res.x)) > 10 * tol:
+                    raise LPInaccurate("warm-started solution violates its own rows", res)
+            except LPInaccurate as exc:  # not optimal from the basis nor from scratch: cold
+                retries, warm, fallbacks, res = warm.retries, None, fallbacks + 1, None
+                seconds += exc.result.seconds if exc.result is not None else 0.0
+        if res is None:
+            idx = np.flatnonzero(active)
+            A = sp.vstack([-rows(G[idx])] + ([sp.csr_matrix(extra[0])] if extra else []))
+            b = np.concatenate([-h[idx]] + ([extra[1]] if extra else []))
+            res = _solve_with(options, c, A, b, bounds)
         seconds += res.seconds
         per_round.append(res.seconds)
         iters += res.iterations
@@ -684,7 +717,8 @@ def constraint_generation(
                 f"({int(active.sum())} of {m} rows active); raise LPOptions cg_max_rounds or "
                 "cg_add, or use constraint_generation=False"
             )
-        active[cand[np.argsort(-viol[cand])[:n_add]]] = True
+        new = cand[np.argsort(-viol[cand])[:n_add]]
+        active[new] = True
     hit = (temp_lo & (z <= -0.999 * bound)) | (temp_hi & (z >= 0.999 * bound))
     if np.any(hit):
         raise LPUnbounded(
@@ -693,5 +727,68 @@ def constraint_generation(
             "(raise LPOptions cg_bound if the values are really that large)"
         )
     stats = LPStats(name, m, n_z, seconds, iters, options.backend, rounds, int(active.sum()),
-                    per_round)
+                    per_round, warm_retries=warm.retries if warm is not None else retries,
+                    warm_fallbacks=fallbacks)
     return recover(z), stats
+
+
+def _warm(options: LPOptions) -> bool:
+    """Whether constraint generation re-solves one HiGHS model from its basis."""
+    return bool(options.warm_start) and options.backend == "highs"
+
+
+class _WarmHighs:
+    """One HiGHS model (``highspy``) for the rounds of :func:`constraint_generation`:
+    ``add_rows`` appends rows ``lower ≤ A x ≤ upper``, ``solve`` runs the dual simplex from the
+    current basis (after new rows the old optimal basis is dual feasible: the standard warm
+    start of row generation, e.g. Bertsimas & Tsitsiklis 1997 §4.5 / §6.1)."""
+
+    def __init__(self, c: np.ndarray, bounds: np.ndarray, options: LPOptions) -> None:
+        import highspy
+
+        self._hs = highspy
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        h.setOptionValue("presolve", "on" if options.presolve else "off")
+        h.setOptionValue("solver", "simplex")
+        h.setOptionValue("simplex_strategy", 1)  # dual simplex, as scipy's "highs-ds"
+        if options.time_limit is not None:
+            h.setOptionValue("time_limit", float(options.time_limit))
+        none = np.zeros(0, dtype=np.int32)
+        h.addCols(c.size, c, bounds[:, 0], bounds[:, 1], 0, none, none, np.zeros(0))
+        self.h, self.n, self.retries = h, c.size, 0
+
+    def add_rows(self, A, lower, upper) -> None:
+        A = sp.csr_matrix(A)
+        m = A.shape[0]
+        lo = np.broadcast_to(np.asarray(lower, dtype=float), (m,)).copy()
+        hi = np.broadcast_to(np.asarray(upper, dtype=float), (m,)).copy()
+        lo[~np.isfinite(lo)], hi[~np.isfinite(hi)] = -self._hs.kHighsInf, self._hs.kHighsInf
+        self.h.addRows(m, lo, hi, A.nnz, A.indptr[:-1].astype(np.int32),
+                       A.indices.astype(np.int32), A.data.astype(float))
+
+    def solve(self) -> LPResult:
+        """Run from the current basis; a non-optimal outcome is run once more from scratch
+        (``clearSolver``: the same model, no basis) before it counts."""
+        M = self._hs.HighsModelStatus
+        t0 = time.perf_counter()
+        self.h.run()
+        if self.h.getModelStatus() != M.kOptimal:  # e.g. "Unknown" after numerical trouble
+            self.retries += 1
+            self.h.clearSolver()
+            self.h.run()
+        seconds = time.perf_counter() - t0
+        ms = self.h.getModelStatus()
+        status = {M.kOptimal: "optimal", M.kInfeasible: "infeasible",
+                  M.kUnbounded: "unbounded"}.get(ms, "inaccurate")
+        info = self.h.getInfo()
+        msg = self.h.modelStatusToString(ms)
+        if status != "optimal":
+            cls = {"infeasible": LPInfeasible, "unbounded": LPUnbounded}.get(status, LPInaccurate)
+            res = LPResult(None, float("nan"), status, msg, int(info.simplex_iteration_count),
+                           seconds, "highs")
+            raise cls(f"LP {status} (highs, warm-started constraint generation: {msg}; "
+                      f"{self.n} variables, {self.h.getNumRow()} rows): {_ADVICE[status]}", res)
+        x = np.array(self.h.getSolution().col_value, dtype=float)
+        return LPResult(x, float(info.objective_function_value), status, msg,
+                        int(info.simplex_iteration_count), seconds, "highs")

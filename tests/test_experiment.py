@@ -206,6 +206,25 @@ def test_lp_options_compares_solver_paths_on_one_run():
         lp_options.compare("pendulum", "h-alp", 10, configs=("fast",))
 
 
+def test_bench_lp_warm_and_cold_side_by_side(capsys, tmp_path):
+    """``hswarm bench lp``: the tuned preset's H-RALP with cold and warm constraint generation on
+    one run's LPs: the same LPs (the options differ only in warm_start), a ratio printed."""
+    from hswarm import cli
+
+    out = tmp_path / "lp.json"
+    rc = cli.main(["bench", "lp", "--domain", "pendulum", "--method", "h-ralp", "--episodes",
+                   "20", "--preset", "tuned", "--configs", "cold,warm", "--json", str(out)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "preset tuned" in text and "LP seconds cold / warm" in text
+    rows = json.loads(out.read_text())["rows"]
+    cold, warm = (LPOptions.from_dict(r["options"]) for r in rows)
+    assert (cold.warm_start, warm.warm_start) == (False, True)
+    assert warm == cold.replace(warm_start=True)
+    assert cli.main(["bench", "lp", "--configs", "cold,lukewarm"]) == 2
+    assert "unknown configuration 'lukewarm'" in capsys.readouterr().err
+
+
 def test_noisy_bicycle_test_is_deterministic_per_run_whatever_the_batch():
     """--set noise=0.02 (and test_spread) runs: each run's starts and noise come from its own
     generator (experiment.test_seed), so a run's row does not depend on its batch."""

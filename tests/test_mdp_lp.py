@@ -84,6 +84,7 @@ def test_lp_options_defaults_replace_and_record():
     assert (o.backend, o.constraint_generation, o.cg_threshold) == ("highs", "auto", 5000)
     assert (o.jobs, o.presolve, o.tol, o.time_limit) == (1, False, 1e-9, None)
     assert (o.nonneg, o.weight_bound, o.objective, o.orthonormal) == (False, None, "all", None)
+    assert o.warm_start is True and "warm_start" in lp.LPOptions.SAME_LP
     p = o.replace(cg_init=50, nonneg=True)
     assert (p.cg_init, p.nonneg, o.cg_init, o.nonneg) == (50, True, None, False)  # o unchanged
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -129,6 +130,7 @@ def test_lp_options_unknown_names_suggest_the_right_one():
     ("cg_tol", -1e-7, ">= 0"),
     ("cg_bound", np.inf, "finite"),
     ("cg_max_rounds", None, "integer >= 0"),
+    ("warm_start", "on", "True or False"),
     ("nonneg", "yes", "True or False"),
     ("weight_bound", 0.0, "> 0"),
     ("weight_bound", np.nan, "finite"),
@@ -215,14 +217,15 @@ def test_orthonormal_basis_round_trip():
     np.testing.assert_allclose(basis.recover(basis.lift(w)), w, atol=1e-10)
 
 
+@pytest.mark.parametrize("warm", [False, True])
 @pytest.mark.parametrize("l1", [False, True])
-def test_constraint_generation_equals_the_direct_solve(l1):
+def test_constraint_generation_equals_the_direct_solve(l1, warm):
     c, G, h, _ = _random_lp(3, m=2000, n=10)
     split = lp.L1Split(c.size, np.arange(c.size), 3.0) if l1 else None
     box = lp.Box(None if l1 else 1.0)
     direct, d_stats = lp.solve_ge(c, G, h, lp.LPOptions(constraint_generation=False),
                                   box=box, split=split)
-    opts = lp.LPOptions(constraint_generation=True, cg_init=20, cg_add=10)
+    opts = lp.LPOptions(constraint_generation=True, cg_init=20, cg_add=10, warm_start=warm)
     cg, stats = lp.solve_ge(c, G, h, opts, box=box, split=split)
     assert d_stats.rounds == 0 and stats.rounds > 0 and stats.active_rows < G.shape[0]
     assert len(stats.round_seconds) == stats.rounds + 1
@@ -233,11 +236,70 @@ def test_constraint_generation_equals_the_direct_solve(l1):
     assert not lp.LPOptions(cg_threshold=G.shape[0]).use_constraint_generation(G.shape[0])
 
 
-def test_constraint_generation_failures_say_what_to_change():
+def test_warm_started_rounds_restart_from_the_basis():
+    """One HiGHS model across the rounds: the same optimum as rebuilding every round, in fewer
+    simplex iterations (the rounds after the first start from a dual feasible basis), and the
+    same rows chosen while the two paths' iterates agree."""
+    c, G, h, _ = _random_lp(5, m=4000, n=30)
+    split = lp.L1Split(c.size, np.arange(1, c.size), 5.0)
+    opts = lp.LPOptions(constraint_generation=True, cg_init=40, cg_add=20)
+    cold, cs = lp.solve_ge(c, G, h, opts.replace(warm_start=False), split=split)
+    warm, ws = lp.solve_ge(c, G, h, opts, split=split)
+    assert cs.rounds >= 3 and ws.rounds >= 3
+    assert c @ warm == pytest.approx(c @ cold, rel=1e-7, abs=1e-9)
+    assert np.all(G @ warm >= h - 1e-6) and np.abs(warm[1:]).sum() <= 5.0 + 1e-6
+    assert ws.iterations < cs.iterations
+    # Clarabel has no basis: warm_start changes nothing there
+    a, _ = lp.solve_ge(c, G, h, opts.replace(backend="clarabel", warm_start=True), split=split)
+    b, _ = lp.solve_ge(c, G, h, opts.replace(backend="clarabel", warm_start=False), split=split)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_a_warm_round_that_loses_accuracy_is_solved_again():
+    """A real LP where HiGHS (1.16), restarted from the previous round's basis, ends with model
+    status "Unknown": the pendulum's tuned H-RALP, run 0 at 500 episodes, dimension 7 face 0
+    (found by the first warm-started sweep; the run then fell back to Clarabel for 199 s).  The
+    round is run again from scratch in the same model, and HiGHS then says "optimal" for a point
+    0.005 short of one of its active rows; the check of the active rows catches that and the LP
+    is finished cold, at the cold path's optimum."""
+    from hswarm import alp
+    from hswarm.lab import paper
+
+    s = paper.settings("pendulum", "h-ralp", None, "tuned")
+    dom = paper.make_domain("pendulum", None, "tuned")
+    smp = paper.collect(dom, 500, 0, 0)
+    fm = paper.feature_map(s).fit(smp.s)
+    vf = paper.feature_map(dict(s, sigma=float(s["sigma_v"]))).fit(smp.s)
+    opts = alp._options(paper.lp_options(s, "h-ralp"), s["psi"])
+    data, bits = alp._prepare(smp, fm, dom.gamma, opts, None, None), dom.code.bits_of(smp.a)
+    data_v = alp._prepare(smp, vf, dom.gamma, opts, None, None)
+    wv, _ = alp._ralp_lp(data_v, s["psi"], opts, "V")
+    V = (data_v.Psi2 @ wv) * data.live
+    i, x = 7, 0
+    mask = bits[:, i] == x
+    c = data.Psi[mask].sum(axis=0) / data.n  # objective "face"
+    G, h = data.Psi[mask], data.r[mask] + data.gamma * data.live[mask] * V[mask]
+    split = alp._l1_bound(data, c.size, s["psi_faces"])
+    warm, ws = lp.solve_ge(c, G, h, opts, split=split)
+    cold, _ = lp.solve_ge(c, G, h, opts.replace(warm_start=False), split=split)
+    assert ws.warm_retries >= 1, "this LP no longer trips HiGHS: pick another"
+    assert ws.warm_fallbacks == 1  # the rerun's "optimal" fails the check: solved cold
+    assert c @ warm == pytest.approx(c @ cold, rel=1e-7)
+    for w in (warm, cold):
+        assert np.all(G @ w >= h - 1e-6 * max(1.0, np.abs(h).max()))
+
+
+@pytest.mark.parametrize("warm", [False, True])
+def test_constraint_generation_failures_say_what_to_change(warm):
     c, G, h, _ = _random_lp(4, m=2000, n=10)
+    o = lp.LPOptions(warm_start=warm)
     with pytest.raises(lp.LPInaccurate, match="cg_max_rounds"):
         lp.constraint_generation(c, G, h, *lp.Box(1.0).apply(c.size),
-                                 lp.LPOptions(cg_init=5, cg_add=1, cg_max_rounds=0))
+                                 o.replace(cg_init=5, cg_add=1, cg_max_rounds=0))
     with pytest.raises(lp.LPUnbounded, match="cg_bound"):  # no box: unbounded
         lp.constraint_generation(-np.ones(2), np.array([[1.0, 0.0], [0.0, 1.0]]), np.zeros(2),
-                                 *lp.Box(None).apply(2), lp.LPOptions())
+                                 *lp.Box(None).apply(2), o)
+    # x >= 1 and -x >= 0 on one variable: infeasible, said as such on either path
+    with pytest.raises(lp.LPInfeasible, match="infeasible"):
+        lp.constraint_generation(np.ones(1), np.array([[1.0], [-1.0]]), np.array([1.0, 0.0]),
+                                 *lp.Box(None).apply(1), o.replace(cg_init=2))

@@ -59,7 +59,8 @@ PRESETS = ("paper", "literal", "tuned")
 # are later stages, each run with the settings before it: H-RALP's face settings chosen by
 # validation rollouts on the tuning seeds (uses the simulator), applied in order to H-RALP over
 # "chosen" (V's ψ stays the first record's; RALP is untouched).  A domain without an entry is
-# "paper" unchanged.
+# "paper" unchanged in its LPs.  Every domain's "tuned" also solves faster: TUNED_SOLVER (same
+# LPs, same optimal values; see LPOptions.warm_start).
 TUNED_FROM = "results/tuning/{domain}-h-ralp{suffix}.json"
 TUNED: dict[str, dict[str, Any]] = {
     # hswarm tune pendulum h-ralp (heldout; 3 tuning data sets of 200 episodes, 5 folds)
@@ -85,6 +86,11 @@ TUNED: dict[str, dict[str, Any]] = {
                           "chosen": {"psi": 316.22776601683796,
                                      "psi_faces": 3162.2776601683795}},
 }
+
+# The "tuned" preset's solver settings, on every domain and method (issue 16's full sweep in
+# under an hour): constraint generation warm-started (2.5-4x on the L1 face LPs, measured side
+# by side in docs/learning.md).  Solver keys only: the same LPs as without them.
+TUNED_SOLVER: dict[str, Any] = {"warm_start": True}
 
 # Keys of a method's settings (features and LP).  Everything else is a domain parameter
 # (``envs.domain(name, **params)``: start_spread, reward, train_max_steps, ...).
@@ -124,6 +130,9 @@ METHOD_KEYS: dict[str, str] = {
     "quad_band": "quadratic features: keep the products of sites at most this far apart "
                  "(None: every product; the chain at N = 16 uses 2)",
     "quad_blocks": "quadratic features: the state's blocks of one quantity per site (chain: 2)",
+    "warm_start": "constraint generation re-solves one HiGHS model from its last basis "
+                  "(LPOptions.warm_start; off in 'paper' and 'literal', which the committed "
+                  "sweeps used; on in 'tuned')",
 }
 
 # Settings named otherwise than their LPOptions field (the other LP settings share the name).
@@ -163,6 +172,9 @@ _LP_DEFAULTS: dict[str, Any] = {
     "cg_init": None,
     "cg_add": None,
     "lp_jobs": 1,
+    # Off here so that the committed "paper" sweeps reproduce row for row (a warm start can
+    # stop at another vertex of a non-unique optimum); "tuned" turns it on (TUNED_SOLVER).
+    "warm_start": False,
     "max_actions": 4096,
 }
 
@@ -395,6 +407,8 @@ def settings(domain_name: str, method: str, overrides=None, preset: str = "paper
     pm = ds.presets.get(preset, {}).get("methods", {})
     out.update(pm.get("*", {}))
     out.update(pm.get(method, {}))
+    if preset == "tuned":
+        out.update(TUNED_SOLVER)
     if preset == "tuned" and key in TUNED and source in ("h-ralp", "ralp"):
         chosen = TUNED[key]["chosen"]
         out["psi"] = float(chosen["psi"])
@@ -482,6 +496,7 @@ def lp_options(s: Mapping[str, Any], method: str = "h-alp") -> LPOptions:
         "nonneg": s["nonneg"],
         "weight_bound": s["weight_bound"],
         "constraint_generation": s["constraint_generation"],
+        "warm_start": bool(s.get("warm_start", False)),
         **cg_options(s),
     }
     method = (ensemble_method(method) or (method,))[0]  # an ensemble solves its base's LPs
