@@ -46,6 +46,10 @@ COLUMNS = ("method", "episodes", "run", "seed", "total_reward", "steps", "balanc
 TIMING_COLUMNS = ("train_seconds", "lp_seconds")
 QUICK = {"runs": 4, "episodes": (10, 20)}
 DEFAULT_METHODS = ("h-alp", "h-ralp", "ralp", "pl-2011", "random-weights", "uniform")
+# Runs per work unit (--chunk): each unit trains them at every episode count and tests them in one
+# lock-step batch (10 runs x 7 counts = 70 controllers); small enough that two workers share the
+# last units of a sweep evenly.
+CHUNK = 10
 PAPER_CLAIMS = {
     "pendulum": "all controllers perform well; H-RALP close to RALP; regularisation helps "
                 "(Figure 2a: H-RALP/RALP near the 3 000 maximum)",
@@ -122,8 +126,10 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs", type=int, default=None, help="runs per point (default 100)")
     p.add_argument("--seed", type=int, default=0, help="sweep seed (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
-    p.add_argument("--chunk", type=int, default=25,
-                   help="runs tested together in lock-step per work unit (default 25)")
+    p.add_argument("--chunk", type=int, default=CHUNK,
+                   help="runs per work unit: a unit trains this many runs of one method at "
+                        "every episode count and tests them all together in lock-step "
+                        f"(default {CHUNK})")
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default results/<domain>, quick: results/quick/...)")
     p.add_argument("--preset", choices=paper.PRESETS, default="paper",
@@ -289,25 +295,30 @@ def evaluate_random(dom, policies: Sequence, gens: Sequence[np.random.Generator]
     return {"total_reward": total, "steps": steps, "balanced": ~terminated & (steps == T)}
 
 
-def run_unit(cfg: Config, method: str, episodes: int, runs: Sequence[int],
+def run_unit(cfg: Config, method: str, items: Sequence[tuple[int, int]],
              out: Path | None = None) -> list[dict]:
-    """Train ``runs`` of (method, episodes), test them in lock-step, return their rows."""
+    """Train the runs ``items`` = ``(episodes, run)`` pairs of ``method``, test them together in
+    lock-step, return their rows.  A run's row does not depend on which runs share its batch
+    (every lock-step operation is row-wise, ``hswarm.lab.lockstep``), so one batch may mix
+    episode counts: the per-step cost of a lock-step test is mostly fixed numpy overhead, paid
+    once for the whole unit instead of once per episode count."""
     from hswarm.lab.lockstep import evaluate_many
 
+    items = [(int(e), int(r)) for e, r in items]
     trained = []
-    for run in runs:
+    for episodes, run in items:
         trained.append(train_one(cfg, method, episodes, run, out))
         if _EVENTS is not None:
             _EVENTS.put(("trained", method, episodes, run))
     dom = paper.make_domain(cfg.domain, cfg.overrides, cfg.preset)
     if needs_test_rng(dom):  # noise (bicycle noise=0.02) or random test starts (test_spread)
         res = evaluate_random(dom, [p for p, _ in trained],
-                              [np.random.default_rng(test_seed(cfg.seed, episodes, r))
-                               for r in runs])
+                              [np.random.default_rng(test_seed(cfg.seed, e, r))
+                               for e, r in items])
     else:
         res = evaluate_many(dom, [p for p, _ in trained])
     rows = []
-    for i, (run, (_, info)) in enumerate(zip(runs, trained)):
+    for i, ((episodes, run), (_, info)) in enumerate(zip(items, trained)):
         rows.append({
             "method": method, "episodes": int(episodes), "run": int(run), "seed": cfg.seed,
             "total_reward": float(res["total_reward"][i]), "steps": int(res["steps"][i]),
@@ -611,11 +622,13 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: 
         else:
             methods.append(m)
 
-    units = []
-    for e in cfg.episodes:
-        for m in methods:
-            todo = [r for r in range(cfg.runs) if (m, e, r) not in done]
-            units += [(m, e, todo[i:i + chunk]) for i in range(0, len(todo), chunk)]
+    units = []  # (method, [(episodes, run), ...]): chunk runs of one method at every size
+    for m in methods:  # the order of cfg.methods: the LP methods (slow units) first
+        for i in range(0, cfg.runs, chunk):
+            items = [(e, r) for e in cfg.episodes for r in range(i, min(i + chunk, cfg.runs))
+                     if (m, e, r) not in done]
+            if items:
+                units.append((m, items))
     if report_only:
         if not done:
             raise ValueError(f"--report-only: {out} holds no runs of this configuration to "
@@ -643,9 +656,9 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: 
     progress = Progress(total, session["runs_before"], enabled=not quiet,
                         label=f"{cfg.domain}")
     if jobs == 1:
-        for m, e, rs in units:
-            progress.status(f"{m} @ {e} episodes")
-            new = run_unit(cfg, m, e, rs, out)
+        for m, items in units:
+            progress.status(f"{m}: runs {items[0][1]}-{items[-1][1]} at {len(items)} points")
+            new = run_unit(cfg, m, items, out)
             append_rows(runs_path, new)
             _drop_cache(out, new)
             rows += new
@@ -662,7 +675,7 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: 
         try:
             with ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_init_worker,
                                      initargs=(queue,)) as pool:
-                pending = {pool.submit(run_unit, cfg, m, e, rs, out): (m, e) for m, e, rs in units}
+                pending = {pool.submit(run_unit, cfg, m, items, out): m for m, items in units}
                 while pending:
                     fin, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                     while not queue.empty():

@@ -61,6 +61,28 @@ class _StackedFeatures:
         return phi
 
 
+class _Decoder:
+    """``code.values_of`` for the bit vectors of one step: a table of every bit pattern's action
+    (built by ``values_of`` itself, so the same doubles) indexed by the packed bits where
+    ``2^d`` is small, else ``values_of``.  On the bicycle's 25-run lock-step tests decoding was
+    36% of the test time (per step, ``values_of`` runs a dozen small numpy calls)."""
+
+    MAX_BITS = 16  # 65 536 patterns x n_vars doubles: at most a few MB
+
+    def __init__(self, code):
+        self.code = code
+        self.table = None
+        if code.d <= self.MAX_BITS:
+            patterns = ((np.arange(2**code.d)[:, None] >> np.arange(code.d)) & 1).astype(np.uint8)
+            self.table = code.values_of(patterns)  # row p: the bits of p, bit i = (p >> i) & 1
+            self.weights = (1 << np.arange(code.d)).astype(np.int64)
+
+    def __call__(self, bits: np.ndarray) -> np.ndarray:
+        if self.table is None:
+            return self.code.values_of(bits)
+        return self.table[bits.astype(np.int64) @ self.weights]
+
+
 class StackedH:
     """n H policies acting together: ``bits(S, rows)`` for live runs ``rows``."""
 
@@ -71,11 +93,12 @@ class StackedH:
                 raise ValueError("lock-step H policies must be full and share one action code")
         self.features = _StackedFeatures([p.fmap for p in policies])
         self.W2T = np.stack([p.rows.T for p in policies])  # (n, k, 2d): columns i0, i1, ...
+        self.decode = _Decoder(self.code)
 
     def actions(self, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
         phi = self.features.transform(S, rows)
         H = np.matmul(phi[:, None, :], self.W2T[rows])[:, 0, :]  # one (1,k)@(k,2d) per row
-        return self.code.values_of(face_bits(H))  # §4: bit_i = H_i1 > H_i0
+        return self.decode(face_bits(H))  # §4: bit_i = H_i1 > H_i0
 
 
 class StackedEnsemble:
@@ -99,12 +122,13 @@ class StackedEnsemble:
         for j, p in enumerate(policies):
             W2T[j, :, : p.rows.shape[0]] = p.rows.T
         self.W2T = W2T
+        self.decode = _Decoder(self.code)
 
     def actions(self, S: np.ndarray, rows: np.ndarray) -> np.ndarray:
         phi = self.features.transform(S, rows)
         H = np.matmul(phi[:, None, :], self.W2T[rows])[:, 0, :]  # one (1,k)@(k,K·2d) per row
         m = face_margins(H).reshape(H.shape[0], self.K, self.code.d).sum(axis=1)
-        return self.code.values_of((m > 0).view(np.uint8))  # the vote: Σ_r margins > 0
+        return self.decode((m > 0).view(np.uint8))  # the vote: Σ_r margins > 0
 
 
 class StackedVModel:
@@ -166,6 +190,7 @@ class StackedTree:
         self.f0, self.rbf = f0, isinstance(f0, JointRBFFeatures)
         self.W = np.stack([p.w for p in policies])  # (n, k)
         self.table = centre_table(self.code)  # (2^(d+1) - 1, n_vars) interval centres
+        self.decode = _Decoder(self.code)
         if self.rbf:
             self.mean = np.stack([p.features.mean for p in policies])
             self.std = np.stack([p.features.std for p in policies])
@@ -205,7 +230,7 @@ class StackedTree:
             v1 = self._values(d2_state, S, self.table[base + 2 * p + 1], rows)
             bits[:, level] = v1 > v0  # ties -> 0, as TreePolicy
             p = 2 * p + bits[:, level]
-        return self.code.values_of(bits)
+        return self.decode(bits)
 
 
 def stacked(policies: Sequence, domain):
