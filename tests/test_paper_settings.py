@@ -102,7 +102,7 @@ def test_lp_options_from_settings():
 def test_solver_keys_are_the_same_lp_options():
     """SOLVER_KEYS (what a resumed sweep may change) = LPOptions.SAME_LP in setting names."""
     assert paper.SOLVER_KEYS == {"constraint_generation", "cg_threshold", "cg_init", "cg_add",
-                                 "lp_jobs", "presolve"}
+                                 "lp_jobs", "presolve", "warm_start"}
     assert paper.SOLVER_KEYS <= set(paper.METHOD_KEYS)
     assert not {"backend", "nonneg", "objective", "weight_bound", "psi"} & paper.SOLVER_KEYS
 

@@ -135,14 +135,19 @@ def test_tuned_preset_is_the_committed_record():
             assert s[k] == v, k
         r = paper.settings(domain, "ralp", preset="tuned")
         assert r["psi"] == rec["chosen"]["psi"]
-        # RALP differs from the paper preset in ψ only; H-RALP in the tuned settings only
+        # RALP differs from the paper preset in ψ only; H-RALP in the tuned settings only --
+        # besides the solver settings every tuned method has (same LPs: SOLVER_KEYS)
+        solver = set(paper.TUNED_SOLVER)
+        assert solver <= paper.SOLVER_KEYS
         rp = paper.settings(domain, "ralp", preset="paper")
-        assert {k for k in r if r[k] != rp[k]} <= {"psi"}
+        assert {k for k in r if r[k] != rp[k]} <= {"psi"} | solver
         p = paper.settings(domain, "h-ralp", preset="paper")
-        allowed = {"psi", "psi_faces"}.union(*(st["chosen"] for st in faces))
+        allowed = {"psi", "psi_faces"}.union(*(st["chosen"] for st in faces)) | solver
         assert {k for k in s if s[k] != p[k]} <= allowed
     for domain in paper.PAPER:
-        assert paper.settings(domain, "h-alp", preset="tuned") == paper.settings(domain, "h-alp")
+        # the methods without ψ: the paper's settings and the tuned solver settings
+        assert paper.settings(domain, "h-alp", preset="tuned") == dict(
+            paper.settings(domain, "h-alp"), **paper.TUNED_SOLVER)
 
 
 def _check_width_stage(domain, stage, rec, before):
