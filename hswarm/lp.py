@@ -605,7 +605,8 @@ class LPStats:
     active_rows: int = 0
     round_seconds: list[float] = field(default_factory=list)  # per constraint-generation solve
     warm_retries: int = 0  # warm-started rounds not optimal from the basis, re-run from scratch
-    warm_fallbacks: int = 0  # ... and not optimal then either: solved cold (scipy) from there on
+    warm_fallbacks: int = 0  # 1: finished cold (scipy): not optimal from scratch either, or a
+    # warm solution short of its own active rows
 
 
 def _solve_with(options: LPOptions, c, A, b, bounds) -> LPResult:
@@ -741,7 +742,8 @@ class _WarmHighs:
     """One HiGHS model (``highspy``) for the rounds of :func:`constraint_generation`:
     ``add_rows`` appends rows ``lower ≤ A x ≤ upper``, ``solve`` runs the dual simplex from the
     current basis (after new rows the old optimal basis is dual feasible: the standard warm
-    start of row generation, e.g. Bertsimas & Tsitsiklis 1997 §4.5 / §6.1)."""
+    start of row generation / cutting planes with the dual simplex; Bertsimas & Tsitsiklis,
+    *Introduction to Linear Optimization*, 1997, chapters 4 and 6)."""
 
     def __init__(self, c: np.ndarray, bounds: np.ndarray, options: LPOptions) -> None:
         import highspy
