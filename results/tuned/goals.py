@@ -43,6 +43,20 @@ def statuses(status, method, e) -> str:
     return ", ".join(f"{s} {n}" for s, n in sorted(c.items()))
 
 
+def _size_rows(out: list[str], s, st, judge) -> bool:
+    """One table row per size of SIZES for H-RALP against RALP; ``judge(h, r)`` gives
+    ``(ok, "RALP | ratio" cells, verdict suffix, decimals)``.  True when every size is ok."""
+    ok_all = True
+    for e in SIZES:
+        h, r = s[("h-ralp", e)], s[("ralp", e)]
+        ok, cells, how, k = judge(h, r)
+        ok_all &= ok
+        out.append(f"| {e} | {h['n']} | {f(h, 'mean'):.{k}f} ± {f(h, 'ci95'):.{k}f} | {cells} | "
+                   f"{h['frac_limit']} | {statuses(st, 'h-ralp', e)} | "
+                   f"{'met' if ok else 'NOT met'}{how} |")
+    return ok_all
+
+
 def main() -> None:
     out = ["# Issue 16's goals on the tuned full sweep", "",
            f"Source: `{_shown(DIR)}/<domain>/summary.csv` and `runs.csv` (100 runs per point, "
@@ -54,17 +68,14 @@ def main() -> None:
     out += ["## Pendulum: H-RALP ≥ 2 900 and ≥ 97% of RALP at 200, 500, 1 000 episodes", "",
             "| episodes | runs | H-RALP mean ± 95% CI | RALP | H-RALP / RALP | upright | LP status "
             "| goal |", "| ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
-    ok_all = True
-    for e in SIZES:
-        h, r = s[("h-ralp", e)], s[("ralp", e)]
+    def pendulum(h, r):
         ratio = f(h, "mean") / f(r, "mean")
         ok = f(h, "mean") >= 2900 and ratio >= 0.97
         ok_ci = f(h, "ci_low") >= 2900 and f(h, "ci_low") / f(r, "mean") >= 0.97
-        ok_all &= ok
         how = " (also by the 95% interval)" if ok_ci else " (point estimate only)" if ok else ""
-        out.append(f"| {e} | {h['n']} | {f(h, 'mean'):.1f} ± {f(h, 'ci95'):.1f} | "
-                   f"{f(r, 'mean'):.1f} | {100 * ratio:.2f}% | {h['frac_limit']} | "
-                   f"{statuses(st, 'h-ralp', e)} | {'met' if ok else 'NOT met'}{how} |")
+        return ok, f"{f(r, 'mean'):.1f} | {100 * ratio:.2f}%", how, 1
+
+    ok_all = _size_rows(out, s, st, pendulum)
     verdicts.append(("pendulum", ok_all))
     # double integrator: H-RALP cost within 1.15x RALP's, survivors >= 0.99
     s, st = load("double_integrator")
@@ -72,15 +83,12 @@ def main() -> None:
             "episodes", "",
             "| episodes | runs | H-RALP mean ± 95% CI | RALP | cost ratio | survivors | LP status "
             "| goal |", "| ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
-    ok_all = True
-    for e in SIZES:
-        h, r = s[("h-ralp", e)], s[("ralp", e)]
+    def integrator(h, r):
         ratio = f(h, "mean") / f(r, "mean")  # both negative: cost ratio
-        ok = ratio <= 1.15 and f(h, "frac_limit") >= 0.99
-        ok_all &= ok
-        out.append(f"| {e} | {h['n']} | {f(h, 'mean'):.2f} ± {f(h, 'ci95'):.2f} | "
-                   f"{f(r, 'mean'):.2f} | {ratio:.3f}× | {h['frac_limit']} | "
-                   f"{statuses(st, 'h-ralp', e)} | {'met' if ok else 'NOT met'} |")
+        return (ratio <= 1.15 and f(h, "frac_limit") >= 0.99,
+                f"{f(r, 'mean'):.2f} | {ratio:.3f}×", "", 2)
+
+    ok_all = _size_rows(out, s, st, integrator)
     verdicts.append(("double integrator", ok_all))
     # bicycle: H-ALP and H-RALP balance >= 99% at 50 episodes
     s, st = load("bicycle")
