@@ -682,31 +682,33 @@ def constraint_generation(
     if warm is not None and extra:
         warm.add_rows(extra[0], -np.inf, extra[1])  # Σp + Σq ≤ ψ
     new = np.flatnonzero(active)
-    retries = 0
+    cold = warm is None  # True from the first warm failure on: this LP's rounds go cold
     while True:
         res = None
-        if warm is not None:  # only the new rows enter; the solver restarts from its basis
+        if not cold:  # only the new rows enter; the solver restarts from its basis
             warm.add_rows(rows(G[new]), h[new], np.inf)
             try:
                 res = warm.solve()
-                # trust, but check: a rerun after lost accuracy has returned "optimal" with an
-                # active row 0.005 short (pendulum, tests/test_mdp_lp.py); the cold path's
-                # solutions hold their rows to ~1e-7
-                if np.max(h[active] - Gs[active] @ recover(res.x)) > 10 * tol:
-                    raise LPInaccurate("warm-started solution violates its own rows", res)
-            except LPInaccurate as exc:  # not optimal from the basis nor from scratch: cold
-                retries, warm, fallbacks, res = warm.retries, None, fallbacks + 1, None
-                seconds += exc.result.seconds if exc.result is not None else 0.0
+            except LPInaccurate as exc:  # not optimal from the basis nor from scratch
+                cold, fallbacks = True, fallbacks + 1
+                seconds += exc.result.seconds
         if res is None:
             idx = np.flatnonzero(active)
             A = sp.vstack([-rows(G[idx])] + ([sp.csr_matrix(extra[0])] if extra else []))
             b = np.concatenate([-h[idx]] + ([extra[1]] if extra else []))
             res = _solve_with(options, c, A, b, bounds)
+        z = res.x
+        viol = h - Gs @ recover(z)  # > 0: row violated
+        if not cold and viol[active].max() > 10 * tol:
+            # trust, but check: a rerun after lost accuracy has returned "optimal" with an
+            # active row 0.005 short (pendulum, tests/test_mdp_lp.py); the cold path's
+            # solutions hold their rows to ~1e-7.  Solve this round again, cold.
+            cold, fallbacks = True, fallbacks + 1
+            seconds += res.seconds
+            continue
         seconds += res.seconds
         per_round.append(res.seconds)
         iters += res.iterations
-        z = res.x
-        viol = h - Gs @ recover(z)  # > 0: row violated
         viol[active] = -np.inf
         cand = np.flatnonzero(viol > tol)
         if cand.size == 0:
@@ -728,7 +730,7 @@ def constraint_generation(
             "(raise LPOptions cg_bound if the values are really that large)"
         )
     stats = LPStats(name, m, n_z, seconds, iters, options.backend, rounds, int(active.sum()),
-                    per_round, warm_retries=warm.retries if warm is not None else retries,
+                    per_round, warm_retries=0 if warm is None else warm.retries,
                     warm_fallbacks=fallbacks)
     return recover(z), stats
 

@@ -573,7 +573,7 @@ def resolve(args: argparse.Namespace) -> tuple[Config, Path]:
     return cfg, Path(out)
 
 
-def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = 25, quiet: bool = False,
+def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = CHUNK, quiet: bool = False,
               figure: bool = True, argv: Sequence[str] | None = None,
               report_only: bool = False) -> dict:
     """Run (or resume) the sweep into ``out``; returns the meta dictionary."""

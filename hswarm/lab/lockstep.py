@@ -62,25 +62,22 @@ class _StackedFeatures:
 
 
 class _Decoder:
-    """``code.values_of`` for the bit vectors of one step: a table of every bit pattern's action
-    (built by ``values_of`` itself, so the same doubles) indexed by the packed bits where
-    ``2^d`` is small, else ``values_of``.  On the bicycle's 25-run lock-step tests decoding was
-    36% of the test time (per step, ``values_of`` runs a dozen small numpy calls)."""
+    """``code.values_of`` for the bit vectors of one step: the code's table of every vertex's
+    action (``ActionCode.all_values``: ``values_of`` itself, so the same doubles) indexed by
+    ``vertex_of(bits)`` where ``2^d`` is small, else ``values_of``.  On the bicycle's 25-run
+    lock-step tests decoding was 36% of the test time (per step, ``values_of`` runs a dozen
+    small numpy calls)."""
 
-    MAX_BITS = 16  # 65 536 patterns x n_vars doubles: at most a few MB
+    MAX_BITS = 16  # 65 536 vertices x n_vars doubles: at most a few MB
 
     def __init__(self, code):
         self.code = code
-        self.table = None
-        if code.d <= self.MAX_BITS:
-            patterns = ((np.arange(2**code.d)[:, None] >> np.arange(code.d)) & 1).astype(np.uint8)
-            self.table = code.values_of(patterns)  # row p: the bits of p, bit i = (p >> i) & 1
-            self.weights = (1 << np.arange(code.d)).astype(np.int64)
+        self.table = code.all_values() if code.d <= self.MAX_BITS else None
 
     def __call__(self, bits: np.ndarray) -> np.ndarray:
         if self.table is None:
             return self.code.values_of(bits)
-        return self.table[bits.astype(np.int64) @ self.weights]
+        return self.table[self.code.vertex_of(bits)]
 
 
 class StackedH:
