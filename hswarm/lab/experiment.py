@@ -646,12 +646,15 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = CHUNK, quie
     past = (json.loads(sessions_path.read_text()) if sessions_path.exists()
             else list((old or {}).get("sessions", [])))
 
-    def save_session() -> None:  # after every chunk: a killed session keeps its wall time
+    def save_session() -> None:  # at the start, after every chunk and every 0.5 s of a
+        # parallel sweep: a session killed at any point is on record with its wall time
         session["wall_seconds"] = time.perf_counter() - t0
         session["runs_after"] = len(rows)
         tmp = sessions_path.with_suffix(".tmp")
         tmp.write_text(json.dumps(past + ([] if report_only else [session]), indent=1))
         os.replace(tmp, sessions_path)
+
+    save_session()
 
     progress = Progress(total, session["runs_before"], enabled=not quiet,
                         label=f"{cfg.domain}")
@@ -678,6 +681,8 @@ def run_sweep(cfg: Config, out: Path, *, jobs: int = 1, chunk: int = CHUNK, quie
                 pending = {pool.submit(run_unit, cfg, m, items, out): m for m, items in units}
                 while pending:
                     fin, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                    if not fin:
+                        save_session()
                     while not queue.empty():
                         _, m, e, _r = queue.get_nowait()
                         progress.status(f"{m} @ {e} episodes (trained run {_r})")
