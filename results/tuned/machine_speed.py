@@ -13,17 +13,19 @@ times is the ratio of the machines' speeds under a 2-job sweep's load.
 
 from __future__ import annotations
 
-import csv
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from hswarm.lab.experiment import read_runs
+
 KEY = ("method", "episodes", "run", "seed")
 
 
 def rows(path: Path) -> dict[tuple, dict]:
-    return {tuple(r[k] for k in KEY): r for r in csv.DictReader(open(path))}
+    """A runs.csv's rows by run (``read_runs``: refuses a file of another version)."""
+    return {tuple(r[k] for k in KEY): r for r in read_runs(path)}
 
 
 def main(argv: list[str]) -> int:
@@ -39,11 +41,11 @@ def main(argv: list[str]) -> int:
     print("| --- | ---: | ---: | ---: |")
     tot_new = tot_old = 0.0
     for m in sorted({k[0] for k in shared}):
-        ks = [k for k in shared if k[0] == m and float(old[k]["train_seconds"]) > 0.05]
+        ks = [k for k in shared if k[0] == m and old[k]["train_seconds"] > 0.05]
         if not ks:
             continue
-        a = np.array([float(new[k]["train_seconds"]) for k in ks])
-        b = np.array([float(old[k]["train_seconds"]) for k in ks])
+        a = np.array([new[k]["train_seconds"] for k in ks])
+        b = np.array([old[k]["train_seconds"] for k in ks])
         tot_new, tot_old = tot_new + a.sum(), tot_old + b.sum()
         print(f"| {m} | {len(ks)} | {a.sum() / b.sum():.2f} | {np.median(a / b):.2f} |")
     print(f"| all | | {tot_new / tot_old:.2f} | |")
