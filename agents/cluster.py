@@ -52,7 +52,7 @@ from agents.launcher import (
     read_reports,
     stop_agents,
 )
-from agents.plant import domain_param
+from agents.options import domain_param
 from hswarm.artifact import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent

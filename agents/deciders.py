@@ -38,6 +38,16 @@ KINDS = ("h", "chain", "central", "echo")
 #: The decider kind that runs each coordination mode's agents.
 KIND_OF_MODE = {"h": "h", "sequential": "chain", "central": "central"}
 CENTRAL = "central"  # the central decider's process name (its log and report file)
+#: The per-answer options each decider kind honours (:mod:`agents.process`: the h and central
+#: deciders answer through the same publication path; a chain link's bits are a prefix the next
+#: link waits for, and the echo floor has no policy to explore); the options module refuses the
+#: others before any process starts.
+SUPPORTS: dict[str, frozenset[str]] = {
+    "h": frozenset({"explore", "drop", "delay"}),
+    "central": frozenset({"explore", "drop", "delay"}),
+    "chain": frozenset(),
+    "echo": frozenset(),
+}
 
 
 def pack_bits(bits: Sequence[int] | np.ndarray) -> int:

@@ -34,16 +34,26 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from agents import deciders, session, wire
+from agents.options import (  # noqa: F401 (Fault, parse_fault: the launcher's public names)
+    FAULT_KINDS,
+    STEP_FAULTS,
+    AgentOptions,
+    Fault,
+    Hooks,
+    OptionError,
+    RunOptions,
+    ZenohOptions,
+    add_arguments,
+    parse_fault,
+)
 from agents.plant import (
     Plant,
     PlantError,
-    add_run_arguments,
     close_plant,
-    parse_groups,
     progress_line,
     replicas_for,
     report_summary,
@@ -69,6 +79,16 @@ class LaunchError(RuntimeError):
 
 
 # ====================================================================== argv per mode
+#: The command every child process runs (a fresh interpreter: a fork after ``zenoh.open`` hangs).
+HSWARM = [sys.executable, "-m", "hswarm.cli"]
+
+
+def agent_argv(opts: AgentOptions) -> list[str]:
+    """The argv of one decision process: ``hswarm agent`` and ``opts.to_argv()``, which the
+    child reads back as exactly ``opts`` (:meth:`AgentOptions.from_args`)."""
+    return [*HSWARM, "agent", *opts.to_argv()]
+
+
 def agent_command(
     swarm: str,
     agent: str,
@@ -80,75 +100,67 @@ def agent_command(
     decider: str = "h",
     copies=None,
 ) -> list[str]:
-    """The argv of one decision process (``python -m hswarm.cli agent ...``); ``copies``: the
-    copy index of each of ``dims`` (an ensemble's member for each)."""
-    cmd = [sys.executable, "-m", "hswarm.cli", "agent", "--swarm", swarm, "--agent", agent]
-    cmd += ["--dims", wire.format_dims(dims)]
-    if copies is not None:
-        cmd += ["--copies", ",".join(str(int(c)) for c in copies)]
-    if decider != "h":
-        cmd += ["--decider", decider]
-    if policy_id:
-        cmd += ["--policy-id", policy_id]
-    if policy_file:
-        cmd += ["--policy", policy_file]
-    if report:
-        cmd += ["--report", report]
-    return cmd + ["--exit-with-parent", *zenoh_args]
+    """The argv of one H (or ``decider``) agent with raw Zenoh options ``zenoh_args`` appended
+    (for processes started by hand; the launcher builds :class:`AgentOptions`)."""
+    opts = AgentOptions(swarm=swarm, agent=agent, dims=wire.format_dims(dims),
+                        copies=None if copies is None else ",".join(str(int(c)) for c in copies),
+                        decider=decider, policy_id=policy_id, policy=policy_file, report=report,
+                        exit_with_parent=True)
+    return [*agent_argv(opts), *zenoh_args]
 
 
-def commands(mode: str, swarm: str, groups: dict[str, tuple[int, ...]], zenoh_args: list[str],
-             workdir: Path, policy_id: str | None, d: int, *, echo: bool = False,
-             extra: list[str] | None = None,
-             copies: dict[str, tuple[int, ...]] | None = None) -> dict[str, list[str]]:
-    """Process name -> argv of every decider of ``mode`` (``echo``: the transport floor;
-    ``copies``: each agent's copy indices, for an ensemble)."""
+def commands(mode: str, base: dict, groups: dict[str, tuple[int, ...]], workdir: Path,
+             d: int, *, echo: bool = False, copies: dict[str, tuple[int, ...]] | None = None
+             ) -> dict[str, AgentOptions]:
+    """Process name -> the options of every decider of ``mode``: ``base`` (the
+    :class:`AgentOptions` fields they share: swarm, policy id, Zenoh, per-answer options)
+    completed per process; ``{who}`` in ``--cfg`` becomes the
+    process's name (``echo``: the transport floor; ``copies``: each agent's copy indices, for an
+    ensemble)."""
     report = {a: str(workdir / f"{a}.json") for a in [*groups, deciders.CENTRAL]}
 
-    def zargs(who: str) -> list[str]:
-        return [a.replace(WHO, who) for a in zenoh_args]
+    def own(who: str, **kw) -> AgentOptions:
+        return AgentOptions(**{**base, "cfg": tuple(c.replace(WHO, who) for c in base["cfg"]),
+                               "report": report[who], "exit_with_parent": True, **kw})
 
-    extra = list(extra or [])
     if mode == "central":
         names = list(groups)
-        return {deciders.CENTRAL: [
-            sys.executable, "-m", "hswarm.cli", "agent", "--decider", "central", "--swarm",
-            swarm, "--names", ",".join(names),
-            "--groups", ";".join(wire.format_dims(groups[a]) for a in names),
-            *(["--policy-id", policy_id] if policy_id else []),
-            "--report", report[deciders.CENTRAL], "--exit-with-parent",
-            *zargs(deciders.CENTRAL), *extra]}
+        return {deciders.CENTRAL: own(
+            deciders.CENTRAL, decider="central", names=",".join(names),
+            groups=";".join(wire.format_dims(groups[a]) for a in names))}
     if mode == "h":
-        kind = "echo" if echo else "h"
-        return {a: agent_command(swarm, a, g, zargs(a), policy_id, report[a], decider=kind,
-                                 copies=None if copies is None else copies[a])
-                + extra for a, g in groups.items()}
+        return {a: own(a, agent=a, dims=wire.format_dims(g), decider="echo" if echo else "h",
+                       copies=None if copies is None else ",".join(map(str, copies[a])))
+                for a, g in groups.items()}
     # sequential: link k listens on its own port, link k+1 connects to it (gossip off: exactly
     # the chain links, no mesh; a Zenoh peer does not route, so the plant cannot relay)
     order = deciders.chain_order(groups, d)
     ports = [session.free_port() for _ in order]
     out = {}
     for k, a in enumerate(order):
-        cmd = agent_command(swarm, a, groups[a], zargs(a), policy_id, report[a], decider="chain")
-        cmd += ["--listen", f"tcp/127.0.0.1:{ports[k]}", "--cfg",
-                "scouting/gossip/enabled:false"]
-        if k > 0:
-            cmd += ["--prev", order[k - 1], "--connect", f"tcp/127.0.0.1:{ports[k - 1]}"]
-        if k + 1 < len(order):
-            cmd += ["--next", order[k + 1]]
-        out[a] = cmd + extra
+        o = own(a, agent=a, dims=wire.format_dims(groups[a]), decider="chain",
+                prev=order[k - 1] if k > 0 else None,
+                next=order[k + 1] if k + 1 < len(order) else None)
+        out[a] = o.replace(listen=(f"tcp/127.0.0.1:{ports[k]}",),
+                           connect=(*o.connect, *([f"tcp/127.0.0.1:{ports[k - 1]}"] if k else [])),
+                           cfg=(*o.cfg, "scouting/gossip/enabled:false"))
     return out
 
 
-def start(cmds: dict[str, list[str]], workdir: Path, log_suffix: str = "",
+def argv_of(opts: AgentOptions | list[str]) -> list[str]:
+    """The argv of a child: a decider's options, or a given argv (a router's)."""
+    return agent_argv(opts) if isinstance(opts, AgentOptions) else list(opts)
+
+
+def start(cmds: dict[str, AgentOptions | list[str]], workdir: Path, log_suffix: str = "",
           env_extra: dict[str, str] | None = None) -> dict[str, subprocess.Popen]:
-    """Start every process (``env_extra`` added to their environment, e.g. the run's secret);
-    stdout/stderr go to ``workdir/<name><log_suffix>.log``."""
+    """Start every process (a decider's options or an argv; ``env_extra`` added to their
+    environment, e.g. the run's secret); stdout/stderr go to ``workdir/<name><log_suffix>.log``."""
     env = dict(os.environ, **CHILD_ENV, **(env_extra or {}))
     procs: dict[str, subprocess.Popen] = {}
     for name, cmd in cmds.items():
         with open(workdir / f"{name}{log_suffix}.log", "wb") as out:
-            procs[name] = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT,
+            procs[name] = subprocess.Popen(argv_of(cmd), stdout=out, stderr=subprocess.STDOUT,
                                            stdin=subprocess.DEVNULL, env=env)
     return procs
 
@@ -231,25 +243,6 @@ def count_agent_to_agent(reports: dict[str, dict], swarm: str, states_sent: int,
     return total, sorted(set(unknown))
 
 
-def zenoh_args_for_agents(zenoh_config: str | None, cfg: list[str] | None,
-                          connect: list[str] | None, endpoint: str | None,
-                          planes: list[str] | None = None) -> list[str]:
-    """The Zenoh options the agent processes get (same file; connect to the plant, or to every
-    plane)."""
-    out: list[str] = []
-    if zenoh_config:
-        out += ["--zenoh-config", zenoh_config]
-    for c in cfg or []:
-        out += ["--cfg", c]
-    if planes:
-        for p in planes:
-            out += ["--plane", p]
-        return out
-    for c in connect or ([endpoint] if endpoint else []):
-        out += ["--connect", c]
-    return out
-
-
 def start_routers(cmds: dict[str, list[str]], workdir: Path,
                   env_extra: dict[str, str] | None = None, timeout: float = 30.0
                   ) -> dict[str, subprocess.Popen]:
@@ -269,69 +262,6 @@ def start_routers(cmds: dict[str, list[str]], workdir: Path,
 
 
 # ====================================================================== faults
-@dataclass(frozen=True)
-class Fault:
-    """One injected fault.  At a step: ``kill:AGENT@STEP`` (SIGKILL), ``restart:AGENT@STEP``
-    (start the same agent again), ``freeze:AGENT@STEP+MS`` (SIGSTOP, SIGCONT ``MS`` ms later).
-    For the whole run: ``drop:AGENT:P`` (the agent skips each publication with probability
-    ``P``), ``delay:AGENT:MS`` (it holds each answer ``MS`` ms), ``flip:P`` (the plant flips each
-    received bit with probability ``P`` before decoding, standing in for wrong bits)."""
-
-    kind: str
-    agent: str
-    step: int = 0
-    ms: float = 0.0
-    p: float = 0.0
-
-    def __str__(self) -> str:
-        if self.kind == "flip":
-            return f"flip:{self.p:g}"
-        if self.kind == "drop":
-            return f"drop:{self.agent}:{self.p:g}"
-        if self.kind == "delay":
-            return f"delay:{self.agent}:{self.ms:g}"
-        return f"{self.kind}:{self.agent}@{self.step}" + (f"+{self.ms:g}" if self.ms else "")
-
-    @property
-    def at_step(self) -> bool:
-        """Applied by the launcher at a step (else configured for the whole run)."""
-        return self.kind in STEP_FAULTS
-
-
-STEP_FAULTS = ("kill", "restart", "freeze")
-FAULT_KINDS = (*STEP_FAULTS, "drop", "delay", "flip")
-_FAULT_HELP = ("use kill:AGENT@STEP, restart:AGENT@STEP, freeze:AGENT@STEP+MS, drop:AGENT:P, "
-               "delay:AGENT:MS or flip:P (e.g. kill:agent_0@1000, drop:agent_3:0.1)")
-
-
-def parse_fault(spec: str) -> Fault:
-    """A :class:`Fault` from its ``--fault`` text (``ValueError`` naming the forms)."""
-    kind, sep, rest = str(spec).partition(":")
-    try:
-        if kind not in FAULT_KINDS or not sep:
-            raise ValueError
-        if kind == "flip":
-            f = Fault("flip", "", p=float(rest))
-            ok = 0 <= f.p <= 1
-        elif kind in ("drop", "delay"):
-            agent, colon, value = rest.partition(":")
-            wire.check_name(agent, "agent")
-            f = (Fault(kind, agent, p=float(value)) if kind == "drop"
-                 else Fault(kind, agent, ms=float(value)))
-            ok = bool(colon) and (0 <= f.p <= 1 if kind == "drop" else 0 < f.ms <= 60_000)
-        else:
-            agent, at, when = rest.partition("@")
-            step, plus, ms = when.partition("+")
-            wire.check_name(agent, "agent")
-            f = Fault(kind, agent, int(step), float(ms) if plus else 0.0)
-            ok = bool(at) and f.step >= 0 and (kind == "freeze") == (f.ms > 0) and f.ms >= 0
-        if not ok:
-            raise ValueError
-    except ValueError:
-        raise ValueError(f"--fault {spec!r} is invalid: {_FAULT_HELP}") from None
-    return f
-
-
 class FaultPlan:
     """Applies faults at their steps from the plant's ``on_step`` hook and records them."""
 
@@ -399,263 +329,171 @@ def freeze(pid: int, ms: float) -> threading.Timer:
 
 
 # ====================================================================== the orchestrator
-def check_endpoints(routers: int, planes: list[str] | None, listen: list[str] | None,
-                    connect: list[str] | None) -> None:
-    """``--routers`` and ``--plane`` against the other endpoint options (``ValueError``, or
-    :class:`session.ConfigError` from :func:`session.check_planes`)."""
-    if not 0 <= routers <= 4:
-        raise ValueError(f"--routers {routers}: use 0 (the plant listens) to 4")
-    if routers and (planes or listen or connect):
-        raise ValueError("--routers starts the routers and sets every endpoint: drop "
-                         "--plane/--listen/--connect")
-    session.check_planes(planes, listen, connect)
+@dataclass
+class _Run:
+    """What the teardown of one run needs to read (filled while the run goes)."""
 
-
-def check_mode(mode: str, zenoh_config: str | None, connect: list[str] | None,
-               replicas: int = 1) -> None:
-    """What the coordination modes other than ``h`` do not support (``ValueError``)."""
-    if replicas != 1 and mode != "h":
-        raise ValueError(f"--replicas is for --coordination h (got {mode})")
-    if mode != "h" and (zenoh_config or connect):
-        raise ValueError(
-            f"--coordination {mode} runs on the embedded loopback star only: drop "
-            "--zenoh-config/--connect (or use --coordination h)"
-        )
-
-
-def run(
-    mode: str,
-    domain: str,
-    policy,
-    groups=None,
-    *,
-    steps: int | None = None,
-    swarm: str = "demo",
-    deadline_ms: float = 50.0,
-    realtime: bool = False,
-    seed: int = 0,
-    wait_timeout: float = 60.0,
-    zenoh_config: str | None = None,
-    listen: list[str] | None = None,
-    connect: list[str] | None = None,
-    cfg: list[str] | None = None,
-    progress: Callable[[Plant], None] | None = None,
-    every: int = 500,
-    workdir: str | Path | None = None,
-    on_step: Callable | None = None,
-    warmup: int = 0,
-    agent_args: list[str] | None = None,
-    echo: bool = False,
-    restart: bool = False,
-    chunk_bytes: int = wire.CHUNK_BYTES,
-    states=None,
-    replicas: int = 1,
-    gather: str = "all",
-    fallback: str = "hold",
-    faults: list[Fault] | None = None,
-    swap: tuple[object, int] | None = None,
-    record: str | os.PathLike | None = None,
-    explore: float = 0.0,
-    auth: bool | None = None,
-    say: Callable[[str], None] | None = None,
-    planes: list[str] | None = None,
-    routers: int = 0,
-    domain_params: dict | None = None,
-) -> dict:
-    """Run a whole swarm of ``mode`` (plant here, deciders as processes); return the summary.
-
-    ``states``: the plant replays them instead of stepping the env; ``echo``: ``h`` agents
-    answer with fixed bits (the transport floor); ``agent_args``: extra argv for every decider.
-    ``on_step(plant, procs)`` is called after every step (tests kill, restart and inject there);
-    returning ``False`` ends the run; ``procs`` maps names to processes: replace an entry to have
-    a restarted agent stopped at the end too.  The summary adds ``coordination``,
-    ``processes``, ``agent_reports``, ``agent_exit_codes``, ``agent_to_agent_messages``,
-    ``agents_without_report``, ``startup_s``, ``faults`` (as applied) and ``interrupted``.
-    ``record``: save every transition as applied (:meth:`Plant.samples`) to this ``.npz``
-    (also when interrupted); ``explore``: the agents' ε (``hswarm agent --explore``).
-    ``swap``: ``(policy, step)`` -- a live swap to ``policy`` active from ``step`` (announced
-    about a second of steps before; ``policy_switches`` in the summary, with each agent's fetch
-    time).  ``replicas``: copies of every dimension (``h`` only); ``faults``: :class:`Fault` s
-    applied at their steps (``agreement_after_faults`` counts from the first).  ``auth``
-    (default: on the embedded loopback star, unless ``cfg`` sets authentication itself): a
-    per-run secret — every process of the run authenticates with it (Zenoh user/password) and
-    requires it of its peers, so another local process cannot join; the children get it through
-    their environment, never their command line.  The summary says which (``authentication``).
-    ``planes``: redundant planes (``--plane``; :mod:`agents.bus`), one session per endpoint in
-    every process; ``routers``: start that many ``hswarm router`` processes on loopback
-    (``router0`` ...; faults can kill, freeze and restart them by name) with every process their
-    client -- two or more are redundant planes, so a router's loss changes only counters.
-    ``domain_params``: the env's parameters (``--set n=8``), as the policy was trained with.
-    """
-    deciders.check_policy(policy, mode)
-    check_mode(mode, zenoh_config, connect or planes or (["router"] if routers else None),
-               replicas)
-    check_endpoints(routers, planes, listen, connect)
-    own_auth = any("transport/auth" in c for c in cfg or [])
-    if auth is None:  # our own star or routers: a per-run secret; someone else's: their config
-        auth = not (zenoh_config or connect or planes or own_auth)
-    router_eps = [f"tcp/127.0.0.1:{session.free_port()}" for _ in range(routers)]
-    if routers:  # every process is a client of every router
-        cfg = [*(cfg or []), 'mode:"client"']
-        if routers == 1:
-            connect = router_eps
-        else:
-            planes = router_eps
-    endpoint = None
-    if not zenoh_config and not listen and not connect and not planes:
-        endpoint = f"tcp/127.0.0.1:{session.free_port()}"
-        listen = [endpoint]
-    elif listen:
-        endpoint = listen[0].replace("0.0.0.0", "127.0.0.1")
-    if mode != "h" and not (endpoint or "").startswith("tcp/127.0.0.1:"):
-        raise ValueError(f"--listen {endpoint}: coordination runs use tcp/127.0.0.1:PORT")
-    tmp = None
-    if workdir is None:
-        tmp = tempfile.TemporaryDirectory(prefix=f"hswarm-{mode}-")
-        workdir = tmp.name
-    workdir = Path(workdir)
-    plant_cfg = [c.replace(WHO, "plant") for c in cfg or []]
-    env_extra: dict[str, str] = {}
-    users: Path | None = None
-    if auth:  # a per-run secret: nobody without it can join this run's Zenoh sessions
-        secret = secrets.token_urlsafe(24)
-        users = workdir / f".zenoh-users-{os.getpid()}"
-        fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as fh:
-            fh.write(f"{session.RUN_USER}:{secret}\n")
-        plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
-        env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
-    if planes:
-        confs = session.plane_configs("plant", list(planes), zenoh_config, plant_cfg)
-    else:
-        confs = [session.make_config("plant", zenoh_config, listen, connect, plant_cfg)]
-        if endpoint is None:
-            eps = session.endpoints(confs[0], "listen")
-            endpoint = eps[0].replace("0.0.0.0", "127.0.0.1") if eps else None
-    router_cmds = {f"router{r}": [sys.executable, "-m", "hswarm.cli", "router", "--listen", ep,
-                                  "--ready-file", str(workdir / f"router{r}.ready"),
-                                  "--exit-with-parent"]
-                   for r, ep in enumerate(router_eps)}
-    router_procs: dict[str, subprocess.Popen] = {}
-    try:
-        if router_cmds:
-            router_procs = start_routers(router_cmds, workdir, env_extra)
-        z = session.open_bus(confs)
-    except (session.ConfigError, LaunchError):
-        stop_agents(router_procs)
-        if users is not None:
-            users.unlink(missing_ok=True)
-        if tmp is not None:
-            tmp.cleanup()
-        raise
     plant: Plant | None = None
-    procs: dict[str, subprocess.Popen] = {}
-    plan: FaultPlan | None = None
-    summary, interrupted, codes = None, False, {}
-    try:
-        plant = Plant(z, swarm, domain, policy, groups, deadline_ms=deadline_ms,
-                      realtime=realtime, seed=seed, warmup=warmup, chunk_bytes=chunk_bytes,
-                      states=states, replicas=replicas, gather=gather,
-                      fallback=fallback, record=record is not None,
-                      domain_params=domain_params)
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    codes: dict[str, int] = field(default_factory=dict)
+    router_codes: dict[str, int] = field(default_factory=dict)
+    reports: dict[str, dict] = field(default_factory=dict)
+    output_errors: list[str] = field(default_factory=list)
+
+
+def _endpoints(opts: RunOptions) -> tuple[ZenohOptions, list[str], str | None]:
+    """``(where every process meets, router endpoints, the agents' endpoint)``: our own
+    routers (every process their client), or the plant's loopback listener, or the user's."""
+    zen = ZenohOptions(zenoh_config=opts.zenoh_config, listen=opts.listen, connect=opts.connect,
+                       plane=opts.plane, cfg=opts.cfg)
+    router_eps = [f"tcp/127.0.0.1:{session.free_port()}" for _ in range(opts.routers)]
+    if router_eps:
+        zen = zen.replace(cfg=(*zen.cfg, 'mode:"client"'),
+                          **({"connect": tuple(router_eps)} if len(router_eps) == 1
+                             else {"plane": tuple(router_eps)}))
+    endpoint = None
+    if not (zen.zenoh_config or zen.listen or zen.connect or zen.plane):
+        endpoint = f"tcp/127.0.0.1:{session.free_port()}"
+        zen = zen.replace(listen=(endpoint,))
+    elif zen.listen:
+        endpoint = zen.listen[0].replace("0.0.0.0", "127.0.0.1")
+    return zen, router_eps, endpoint
+
+
+def _agents_base(opts: RunOptions, zen: ZenohOptions, policy_id: str, endpoint: str | None
+                 ) -> dict:
+    """The options every decider of the run shares: the swarm, the policy id, the Zenoh options
+    (the same file and settings; connect to the plant, or to every plane or router) and the
+    per-answer options of the faults and exploration."""
+    connect = (zen.connect or ((endpoint,) if endpoint else ())) if not zen.plane else ()
+    seeded = (opts.explore or opts.fault) and opts.coordination != "sequential"
+    return {"swarm": opts.swarm, "policy_id": policy_id, "zenoh_config": zen.zenoh_config,
+            "cfg": zen.cfg, "plane": zen.plane, "connect": connect, "explore": opts.explore,
+            "seed": opts.seed if seeded else None}
+
+
+def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
+           swap_to=None) -> dict:
+    """Run the swarm of ``opts`` (plant here, deciders as processes); return the summary.
+
+    The one orchestrator of ``hswarm run`` (every coordination mode), the benchmarks and the
+    tests.  ``policy``: the policy object (trained or loaded); ``hooks``: progress, on-step and
+    message callbacks (:class:`~agents.options.Hooks`); ``states``: the plant replays them
+    instead of stepping the env; ``swap_to``: the policy of ``--swap-at`` (default: loaded from
+    ``opts.swap_policy``).  Every process, session, file and directory it makes is an entry of
+    one :class:`contextlib.ExitStack`, torn down in reverse order on every exit path; the
+    summary adds ``options`` (every option, as given), ``coordination``, ``processes``,
+    ``agent_reports``, ``agent_exit_codes``, ``agent_to_agent_messages``,
+    ``agents_without_report``, ``startup_s``, ``faults`` (as applied), ``authentication``,
+    ``output_errors`` and ``interrupted``.
+    """
+    hooks = hooks or Hooks()
+    mode = opts.coordination
+    deciders.check_policy(policy, mode)
+    opts.check_outputs()
+    if swap_to is None and opts.swap_policy is not None:
+        swap_to = load_policy(opts.swap_policy)
+    if swap_to is not None:
+        deciders.check_policy(swap_to, mode)
+    auth = opts.secret
+    zen, router_eps, endpoint = _endpoints(opts)
+    st = _Run()
+    summary, interrupted = None, False
+    with contextlib.ExitStack() as stack:
+        workdir = Path(opts.workdir) if opts.workdir else Path(stack.enter_context(
+            tempfile.TemporaryDirectory(prefix=f"hswarm-{mode}-")))
+        plant_cfg = [c.replace(WHO, "plant") for c in zen.cfg]
+        env_extra: dict[str, str] = {}
+        if auth:  # a per-run secret: nobody without it can join this run's Zenoh sessions
+            secret = secrets.token_urlsafe(24)
+            users = workdir / f".zenoh-users-{os.getpid()}"
+            fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            with os.fdopen(fd, "w") as fh:
+                fh.write(f"{session.RUN_USER}:{secret}\n")
+            stack.callback(users.unlink, missing_ok=True)  # the secret does not outlive the run
+            plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
+            env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
+        if zen.plane:
+            confs = session.plane_configs("plant", list(zen.plane), zen.zenoh_config, plant_cfg)
+        else:
+            confs = [session.make_config("plant", zen.zenoh_config, list(zen.listen) or None,
+                                         list(zen.connect) or None, plant_cfg)]
+            if endpoint is None:
+                eps = session.endpoints(confs[0], "listen")
+                endpoint = eps[0].replace("0.0.0.0", "127.0.0.1") if eps else None
+        stack.callback(lambda: st.reports.update(read_reports(workdir, st.procs)))
+        router_cmds = {f"router{r}": [*HSWARM, "router", "--listen", ep, "--ready-file",
+                                      str(workdir / f"router{r}.ready"), "--exit-with-parent"]
+                       for r, ep in enumerate(router_eps)}
+        router_procs: dict[str, subprocess.Popen] = {}
+        stack.callback(lambda: st.router_codes.update(stop_agents(router_procs)))
+        if router_cmds:
+            router_procs.update(start_routers(router_cmds, workdir, env_extra))
+        z = session.open_bus(confs)
+        stack.callback(lambda: close_plant(st.plant, z))
+        record = opts.record is not None
+        extra = {k: v for k, v in (("states", states), ("warmup", opts.warmup),
+                                   ("chunk_bytes", opts.chunk_bytes), ("record", record))
+                 if v is not None}
+        plant = st.plant = Plant.from_options(z, opts, policy, **extra)
         if mode == "sequential":
             deciders.chain_order(plant.groups, policy.d)
-        n_steps = int(steps or plant.domain.test_max_steps)
-        cmds = commands(mode, swarm, plant.groups,
-                        zenoh_args_for_agents(zenoh_config, cfg, connect, endpoint, planes),
-                        workdir,
-                        plant.policy_id, policy.d, echo=echo,
-                        extra=[*(agent_args or []),
-                               *(["--explore", f"{explore:g}"] if explore else []),
-                               *(["--seed", str(int(seed))]
-                                 if (explore or faults) and mode != "sequential" else [])],
-                        copies=plant.copies if plant.policy_kind == "h-ensemble" else None)
-        unknown = sorted({f.agent for f in faults or [] if f.agent} - set(cmds)
-                         - set(router_cmds))
-        if unknown:
-            raise ValueError(f"--fault names {unknown}, which this run does not start: the "
-                             f"processes are {sorted([*cmds, *router_cmds])}")
-        bad = sorted({str(f) for f in faults or [] if f.agent in router_cmds
-                      and not f.at_step})
-        if bad:
-            raise ValueError(f"--fault {', '.join(bad)}: a router can be killed, frozen or "
-                             "restarted at a step, not given drop or delay")
-        for f in faults or []:
-            if f.kind == "drop":
-                cmds[f.agent] += ["--drop", f"{f.p:g}"]
-            elif f.kind == "delay":
-                cmds[f.agent] += ["--delay-ms", f"{f.ms:g}"]
+        n_steps = opts.steps_of(plant.domain.test_max_steps)
+        cmds: dict[str, AgentOptions | list[str]] = dict(commands(
+            mode, _agents_base(opts, zen, plant.policy_id, endpoint), plant.groups, workdir,
+            policy.d, echo=opts.echo,
+            copies=plant.copies if plant.policy_kind == "h-ensemble" else None))
+        faults = opts.faults
+        check_fault_targets(faults, cmds, router_cmds)
+        for f in faults:
+            if f.kind in ("drop", "delay"):
+                cmds[f.agent] = cmds[f.agent].replace(  # type: ignore[union-attr]
+                    **({"drop": f.p} if f.kind == "drop" else {"delay_ms": f.ms}))
             elif f.kind == "flip":
                 plant.flip_p = f.p
             if not f.at_step:
                 plant.fault_step = 0
-        plan = FaultPlan(list(faults or []), {**cmds, **router_cmds}, workdir, env_extra,
+        plan = FaultPlan(faults, {**cmds, **router_cmds}, workdir, env_extra,
                          others=router_procs)
-        if swap is not None:
-            new_policy, swap_step = swap
-            announce_at = max(1, int(swap_step) - plant.swap_lead)
-            if not 0 < int(swap_step) < n_steps:
-                raise ValueError(f"--swap-at {swap_step} is outside the run's 1..{n_steps - 1}")
-            swap_hook = on_step
-
-            def on_step(plant, procs):  # noqa: F811 (the swap first, then the caller's)
-                if plant.steps == announce_at:
-                    plant.swap(new_policy, at_step=int(swap_step))
-                return None if swap_hook is None else swap_hook(plant, procs)
-        procs = start(cmds, workdir, env_extra=env_extra)
-        plant.procs = procs  # for on_step hooks
-        if faults:
-            user_hook = on_step
-
-            def on_step(plant, procs):  # noqa: F811 (the faults first, then the caller's)
-                plan(plant, procs)
-                return None if user_hook is None else user_hook(plant, procs)
-        if say is not None:
-            say(f"swarm {swarm!r}: {len(procs)} {mode} processes for {len(plant.agents)} agents"
-                f" of {plant.domain.name}, groups "
-                f"{[wire.format_dims(g) for g in plant.groups.values()]}; waiting for them to "
-                "join")
+        stack.callback(plan.close)
+        if record:  # nothing recorded is lost: saved first on every exit path
+            stack.callback(_save_record, plant, opts.record, hooks.say, st.output_errors)
+        on_step = _chain_hooks(plant, opts, n_steps, swap_to, plan, hooks.on_step)
+        stack.callback(lambda: st.codes.update(stop_agents(st.procs)))
+        st.procs.update(start(cmds, workdir, env_extra=env_extra))
+        plant.procs = st.procs  # for on_step hooks
+        if hooks.say is not None:
+            hooks.say(f"swarm {opts.swarm!r}: {len(st.procs)} {mode} processes for "
+                      f"{len(plant.agents)} agents of {plant.domain.name}, groups "
+                      f"{[wire.format_dims(g) for g in plant.groups.values()]}; waiting for "
+                      "them to join")
 
         def exited(missing: list[str]) -> None:  # noqa: ARG001
-            for name, p in procs.items():
+            for name, p in st.procs.items():
                 if p.poll() is not None:
                     raise LaunchError(f"{name} exited with code {p.returncode} before joining:\n"
                                       + _tail(workdir / f"{name}.log"))
 
-        t_wait = time.monotonic()
-        plant.wait_for_agents(wait_timeout, check=exited)
-        startup = time.monotonic() - t_wait
-        if say is not None:
-            say(f"all {len(plant.agents)} agents joined in {startup:.1f} s (each process "
-                f"fetched policy {plant.policy_id[:12]} over the bus); running {n_steps} steps")
-        summary = plant.run(n_steps, progress, every, restart=restart, on_step=on_step,
-                            procs=procs)
-        summary["startup_s"] = round(startup, 3)
-    except KeyboardInterrupt:
-        interrupted = True
-        summary = plant.summary() if plant is not None else None
-    finally:
-        if record is not None and plant is not None:  # nothing recorded is lost
-            rec = plant.samples()
-            saved = rec.save(record)
-            if say is not None:
-                say(f"recorded {len(rec)} transitions to {saved}")
-        if plan is not None:
-            plan.close()
-        codes = stop_agents(procs) if procs else {}
-        close_plant(plant, z)
-        router_codes = stop_agents(router_procs) if router_procs else {}
-        if users is not None:  # the secret does not outlive the run
-            users.unlink(missing_ok=True)
-        reports = read_reports(workdir, procs)
-        if tmp is not None:
-            tmp.cleanup()
+        try:
+            t_wait = time.monotonic()
+            plant.wait_for_agents(opts.wait_timeout, check=exited)
+            startup = time.monotonic() - t_wait
+            if hooks.say is not None:
+                hooks.say(f"all {len(plant.agents)} agents joined in {startup:.1f} s (each "
+                          f"process fetched policy {plant.policy_id[:12]} over the bus); "
+                          f"running {n_steps} steps")
+            summary = plant.run(n_steps, hooks.progress, opts.every, restart=opts.restart,
+                                on_step=on_step, procs=st.procs)
+            summary["startup_s"] = round(startup, 3)
+        except KeyboardInterrupt:
+            interrupted = True
+            summary = plant.summary()
     if summary is None:
         raise KeyboardInterrupt
-    a2a, a2a_unknown = count_agent_to_agent(reports, swarm, summary["messages"]["state"],
+    reports, procs = st.reports, st.procs
+    a2a, a2a_unknown = count_agent_to_agent(reports, opts.swarm, summary["messages"]["state"],
                                             list(procs))
-    if plan is not None:  # a killed incarnation's receipts are lost
-        a2a_unknown = sorted(set(a2a_unknown) | plan.killed)
+    a2a_unknown = sorted(set(a2a_unknown) | plan.killed)  # a killed incarnation's receipts
     for sw in summary.get("policy_switches", []):  # each agent's own fetch, from its report
         fetched = {a: e for a, r in reports.items() for e in r.get("swaps", [])
                    if e.get("policy_id") == sw["policy_id"] and "fetch_s" in e}
@@ -663,21 +501,95 @@ def run(
         sw["agents_not_switched"] = sorted(set(reports) - set(fetched))
         sw["slowest_fetch_s"] = max((e["fetch_s"] for e in fetched.values()), default=None)
     summary.update(
+        options=opts.as_dict(),
         coordination=mode,
         processes=len(procs),
         agent_reports=reports,
-        agent_exit_codes=codes,
+        agent_exit_codes=st.codes,
         agents_without_report=sorted(set(procs) - set(reports)),
         agent_to_agent_messages=a2a,
         agent_to_agent_unknown=a2a_unknown,
-        faults=plan.applied if plan is not None else [],
+        faults=plan.applied,
         routers={"started": len(router_cmds), "endpoints": router_eps,
-                 "exit_codes": router_codes} if router_cmds else None,
-        authentication=("per-run secret" if auth else
-                        "from the configuration" if (own_auth or zenoh_config) else "none"),
+                 "exit_codes": st.router_codes} if router_cmds else None,
+        authentication=("per-run secret" if auth else "from the configuration"
+                        if (zen.own_auth or zen.zenoh_config) else "none"),
+        output_errors=st.output_errors,
         interrupted=interrupted,
     )
     return summary
+
+
+def check_fault_targets(faults: list[Fault], cmds: dict, router_cmds: dict) -> None:
+    """Every ``--fault`` names a process this run starts (``ValueError`` listing them)."""
+    unknown = sorted({f.agent for f in faults if f.agent} - set(cmds) - set(router_cmds))
+    if unknown:
+        raise OptionError(f"--fault names {unknown}, which this run does not start: the "
+                          f"processes are {sorted([*cmds, *router_cmds])}")
+
+
+def _save_record(plant: Plant, path: str, say, errors: list[str]) -> None:
+    """Save the recorded transitions; a failed write is an output error, not a lost summary."""
+    rec = plant.samples()
+    try:
+        saved = rec.save(path)
+    except OSError as exc:
+        errors.append(f"--record {path}: {exc.strerror or exc} ({len(rec)} transitions not "
+                      "saved)")
+        return
+    if say is not None:
+        say(f"recorded {len(rec)} transitions to {saved}")
+
+
+def _chain_hooks(plant: Plant, opts: RunOptions, n_steps: int, swap_to, plan: FaultPlan,
+                 user: Callable | None) -> Callable | None:
+    """The plant's ``on_step``: the live swap's announcement, then the faults, then the
+    caller's hook (returning its verdict)."""
+    announce_at = swap_step = None
+    if swap_to is not None:
+        swap_step = int(opts.swap_at)  # type: ignore[arg-type]
+        if not 0 < swap_step < n_steps:
+            raise OptionError(f"--swap-at {swap_step} is outside the run's 1..{n_steps - 1}")
+        announce_at = max(1, swap_step - plant.swap_lead)
+    if swap_to is None and not plan.pending and user is None:
+        return None
+
+    def on_step(plant: Plant, procs: dict):
+        if plant.steps == announce_at:
+            plant.swap(swap_to, at_step=swap_step)
+        plan(plant, procs)
+        return None if user is None else user(plant, procs)
+
+    return on_step
+
+
+def run(mode: str, domain: str, policy, groups=None, *, progress: Callable | None = None,
+        on_step: Callable | None = None, say: Callable | None = None, states=None,
+        swap: tuple[object, int] | None = None, faults: list | None = None,
+        planes: list[str] | None = None, auth: bool | None = None,
+        domain_params: dict | None = None, **options) -> dict:
+    """:func:`launch` in keyword form: ``options`` are :class:`RunOptions` fields (``steps``,
+    ``replicas``, ``gather``, ...); ``groups``: the number of agents or their dimension
+    lists; ``swap``: ``(policy, step)``; ``faults``: :class:`Fault` s or their text;
+    ``planes``: ``--plane`` endpoints; ``auth``: True/False/None (default) for the per-run
+    secret; ``progress``/``on_step``/``say``: the :class:`Hooks`."""
+    if isinstance(groups, int | type(None)):
+        options["agents"] = groups
+    else:
+        options["groups"] = ";".join(wire.format_dims(g) for g in
+                                     (groups.values() if isinstance(groups, dict) else groups))
+    swap_to = None
+    if swap is not None:
+        swap_to, options["swap_at"] = swap
+        options["swap_policy"] = f"<policy {swap_to.policy_id[:12]}>"
+    tuples = {k: tuple(options[k]) for k in ("listen", "connect", "cfg") if options.get(k)}
+    opts = RunOptions(
+        domain=domain, coordination=mode, **{**options, **tuples},
+        fault=tuple(str(f) for f in faults or ()), plane=tuple(planes or ()),
+        auth="default" if auth is None else "on" if auth else "off",
+        domain_params=tuple((domain_params or {}).items()))
+    return launch(opts, policy, Hooks(progress=progress, on_step=on_step, say=say),
+                  states=states, swap_to=swap_to)
 
 
 def run_swarm(domain: str, policy, groups=None, **kw) -> dict:
@@ -691,58 +603,12 @@ def _interrupt(signum, frame):  # noqa: ARG001
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    """The options of ``hswarm run`` that concern the runtime (training options are added by
-    :mod:`hswarm.lab.run`)."""
-    parser.add_argument("domain", help="domain name: bicycle, pendulum, double_integrator")
-    parser.add_argument(
-        "--policy", metavar="FILE", action="append",
-        help="use this policy instead of training; repeated (K files of H policies of one "
-        "feature map): their ensemble, one member per copy of every dimension (--replicas K)")
-    parser.add_argument(
-        "--ensemble", type=int, metavar="K",
-        help="train K H-ALP policies on bootstrap resamples of the same samples (method "
-        "h-alp-ensK, 2..9) and let copy r of every dimension be decided by member r: the "
-        "plant's soft vote is the ensemble's decision (implies --replicas K)")
-    parser.add_argument(
-        "--coordination", choices=MODES, default="h",
-        help="h: every agent decides at once (H policy); sequential: a P&L-2011 TreePolicy, "
-        "one group of levels per agent in a chain; central: one process decides every bit "
-        "(docs/coordination.md)",
-    )
-    parser.add_argument(
-        "--fault", action="append", metavar="SPEC", default=[],
-        help="inject a fault (repeatable): kill:AGENT@STEP, restart:AGENT@STEP, "
-        "freeze:AGENT@STEP+MS, drop:AGENT:P, delay:AGENT:MS, flip:P; the summary lists them "
-        "and agreement_after_faults",
-    )
-    parser.add_argument(
-        "--record", metavar="FILE.npz",
-        help="record every transition (s, a, r, s', done) exactly as the plant applied it "
-        "(the samples format of envs.collect and hswarm train)")
-    parser.add_argument(
-        "--explore", type=float, default=0.0, metavar="EPS",
-        help="with --record: each agent answers a state with random bits with probability EPS")
-    parser.add_argument(
-        "--swap-policy", metavar="FILE",
-        help="swap this policy in live, without stopping (with --swap-at): announced about 1 s "
-        "ahead, every agent fetches and verifies it and switches at exactly that step")
-    parser.add_argument("--swap-at", type=int, metavar="STEP",
-                        help="the step from which --swap-policy decides")
-    parser.add_argument(
-        "--no-auth", action="store_true",
-        help="do not give this run a per-run secret (by default, on the embedded loopback star, "
-        "every process authenticates with one, so no other local process can join)",
-    )
-    parser.add_argument(
-        "--routers", type=int, default=0, metavar="N",
-        help="start N hswarm router processes on loopback (router0, ...) and make every process "
-        "their client; N >= 2: redundant planes (every process holds a session to each, "
-        "agents/bus.py), so --fault kill:router0@STEP changes only counters")
-    add_run_arguments(parser)
-    session.add_arguments(parser)
+    """The options of ``hswarm run`` that concern the runtime: the fields of
+    :class:`RunOptions` (training options are added by :mod:`hswarm.lab.run`)."""
+    add_arguments(parser, RunOptions)
 
 
-def load_ensemble(paths: list[str]):
+def load_ensemble(paths: list[str] | tuple[str, ...]):
     """The policy of ``--policy FILE`` (any kind), or of K such options: the
     :class:`~hswarm.ensemble.EnsemblePolicy` of K H policies (``PolicyError``/``ValueError``
     name the file that does not fit)."""
@@ -758,67 +624,65 @@ def load_ensemble(paths: list[str]):
     return EnsemblePolicy(members, method="given:" + ",".join(Path(p).name for p in paths))
 
 
-def main(args: argparse.Namespace, train: Callable[[str], object] | None = None) -> int:
-    """``hswarm run``: the policy from ``--policy`` or ``train(method)``, then :func:`run`."""
+def preflight(opts: RunOptions) -> None:
+    """Everything about ``opts`` that can be checked before training and before any process
+    starts: the output paths, the Zenoh configuration as the plant would read it, the policy
+    files' existence (:class:`OptionError` / :class:`session.ConfigError`)."""
+    opts.check_outputs()
+    if not opts.routers:
+        session.make_config("plant", opts.zenoh_config, list(opts.listen) or None,
+                            list(opts.connect) or None,
+                            [c.replace(WHO, "plant") for c in opts.cfg])
+    for path, option in [*((p, "--policy") for p in opts.policy),
+                         *(((opts.swap_policy, "--swap-policy"),) if opts.swap_policy else ())]:
+        if not Path(path).is_file():
+            raise OptionError(f"{option} {path}: no such file")
+
+
+def main(args: argparse.Namespace | RunOptions,
+         train: Callable[[str], object] | None = None) -> int:
+    """``hswarm run``: options validated (all before training), the policy from ``--policy``
+    or ``train(method)``, then :func:`launch`; the summary is printed before any output error
+    (exit status :data:`agents.plant.EXIT_OUTPUT`)."""
+    try:
+        opts = args if isinstance(args, RunOptions) else RunOptions.from_args(args)
+        preflight(opts)
+    except (OptionError, session.ConfigError, ValueError) as exc:
+        print(f"hswarm run: {exc}", file=sys.stderr)
+        return 2
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
+        level=logging.INFO if opts.verbose else logging.WARNING,
         format="%(asctime)s %(name)s %(levelname)s %(message)s",
     )
-    mode = args.coordination
+    mode = opts.coordination
     try:
-        groups = parse_groups(args.groups, args.agents)
-        faults = [parse_fault(f) for f in args.fault]
-        check_mode(mode, args.zenoh_config, args.connect or args.plane or
-                   (["router"] if args.routers else None), args.replicas)  # before training
-        check_endpoints(args.routers, args.plane, args.listen, args.connect)
-        session.make_config("plant", args.zenoh_config, args.listen, args.connect,
-                            [c.replace(WHO, "plant") for c in args.cfg or []])
-        if args.ensemble is not None and not 2 <= args.ensemble <= 9:
-            raise ValueError(f"--ensemble {args.ensemble} is invalid: need 2..9 members")
-        if args.ensemble is not None and args.policy:
-            raise ValueError("--ensemble K trains the members; to run given policies as an "
-                             "ensemble, repeat --policy FILE instead")
-        if args.policy:
-            policy = load_ensemble(args.policy)
+        if opts.policy:
+            policy = load_ensemble(opts.policy)
             print(f"{policy_kind(policy)} {policy.policy_id[:12]} from "
-                  f"{', '.join(args.policy)}", flush=True)
+                  f"{', '.join(opts.policy)}", flush=True)
         elif train is None:
             raise ValueError("no --policy FILE given and no trainer in this build: pass one")
         else:
             policy = train("pl-2011" if mode == "sequential" else
-                           f"h-alp-ens{args.ensemble}" if args.ensemble else "h-alp")
+                           f"h-alp-ens{opts.ensemble}" if opts.ensemble else "h-alp")
         deciders.check_policy(policy, mode)
-        swap = None
-        if not 0 <= args.explore <= 1:
-            raise ValueError(f"--explore {args.explore:g}: need a probability in [0, 1]")
-        if (args.swap_policy is None) != (args.swap_at is None):
-            raise ValueError("--swap-policy FILE and --swap-at STEP go together")
-        if args.swap_policy is not None:
-            if mode == "sequential":
-                raise ValueError("a live swap is for H policies (--coordination h or central)")
-            swap = (load_policy(args.swap_policy), args.swap_at)
-        replicas = replicas_for(policy, args.replicas)
-        if replicas != args.replicas:  # an ensemble's K copies
-            check_mode(mode, args.zenoh_config, args.connect or args.plane, replicas)
+        replicas = replicas_for(policy, opts.replicas)
+        if replicas != opts.replicas:  # an ensemble's K copies (validated again)
+            opts = opts.replace(replicas=replicas)
+        swap_to = load_policy(opts.swap_policy) if opts.swap_policy else None
+        if swap_to is not None:
+            deciders.check_policy(swap_to, mode)
     except (PolicyError, session.ConfigError, PlantError, ValueError) as exc:
         print(f"hswarm run: {exc}", file=sys.stderr)
         return 2
-    progress = None if args.quiet else (lambda p: print(progress_line(p), flush=True))
+    progress = None if opts.quiet else (lambda p: print(progress_line(p), flush=True))
     signal.signal(signal.SIGTERM, _interrupt)  # `kill` stops the swarm like Ctrl-C does
     try:
-        summary = run(
-            mode, args.domain, policy, groups,
-            steps=args.steps, swarm=args.swarm, deadline_ms=args.deadline_ms,
-            realtime=args.realtime, seed=args.seed, wait_timeout=args.wait_timeout,
-            zenoh_config=args.zenoh_config, listen=args.listen, connect=args.connect,
-            cfg=args.cfg, progress=progress, say=lambda m: print(m, flush=True),
-            replicas=replicas, gather=args.gather, fallback=args.fallback, faults=faults,
-            swap=swap, record=args.record, explore=args.explore,
-            auth=False if args.no_auth else None, planes=args.plane, routers=args.routers,
-            domain_params=dict(args.domain_params), restart=args.restart,
-        )
+        summary = launch(opts, policy, Hooks(progress=progress,
+                                             say=lambda m: print(m, flush=True)),
+                         swap_to=swap_to)
     except (PlantError, LaunchError, session.ConfigError, ValueError) as exc:
         print(f"hswarm run: {exc}", file=sys.stderr)
         return 2
-    rc = report_summary(summary, args.json, "hswarm run")
+    rc = report_summary(summary, opts.json, "hswarm run")
     return 130 if summary["interrupted"] else rc

@@ -37,14 +37,12 @@ that key from anyone else is dropped as ``forged_deadline`` and cannot end a ste
 from __future__ import annotations
 
 import argparse
-import ast
 import gc
 import json
 import logging
 import math
 import os
 import queue
-import re
 import signal
 import sys
 import threading
@@ -59,6 +57,7 @@ import zenoh
 
 from agents import session, wire
 from agents.bus import bus_report
+from agents.options import PlantOptions, SwarmOptions, add_arguments, check_writable
 from envs.swarm import SwarmEnv, parallel_env
 from hswarm.artifact import PolicyError, load_policy, policy_from_bytes, policy_kind
 from hswarm.samples import Samples
@@ -440,6 +439,16 @@ class Plant:
         self._admin_thread = threading.Thread(target=self._serve_admin, name="admin",
                                               daemon=True)
         self._admin_thread.start()
+
+    @classmethod
+    def from_options(cls, z: zenoh.Session, opts: SwarmOptions, policy, **extra) -> Plant:
+        """The plant of ``opts`` (``hswarm plant``, ``hswarm run``, the cluster's plant): the
+        one place options become a Plant; ``extra``: programmatic arguments (``states``,
+        ``warmup``, ``chunk_bytes``, ``record``)."""
+        return cls(z, opts.swarm, opts.domain, policy, opts.group_spec,
+                   deadline_ms=opts.deadline_ms, realtime=opts.realtime, seed=opts.seed,
+                   replicas=replicas_for(policy, opts.replicas), gather=opts.gather,
+                   fallback=opts.fallback, domain_params=dict(opts.domain_params), **extra)
 
     # ------------------------------------------------------------------ threads
     def _serve_policy(self) -> None:
@@ -1099,11 +1108,18 @@ class Plant:
 #: Exit status of ``hswarm run``/``hswarm plant`` when the controlled system did not stay up
 #: (the episode terminated: the bicycle or pendulum fell, the double integrator left its box).
 EXIT_FELL = 3
+#: Exit status of a run that stayed up but could not write an output after it (the summary
+#: was printed first).
+EXIT_OUTPUT = 4
 
 
 def exit_status(summary: dict) -> int:
-    """0 if the system stayed up for the whole run, :data:`EXIT_FELL` if it terminated."""
-    return EXIT_FELL if summary.get("terminated") else 0
+    """0 if the system stayed up for the whole run and every output was written,
+    :data:`EXIT_FELL` if it terminated, else :data:`EXIT_OUTPUT` if an output (``--json``,
+    ``--record``) could not be written after the run."""
+    if summary.get("terminated"):
+        return EXIT_FELL
+    return EXIT_OUTPUT if summary.get("output_errors") else 0
 
 
 def verdict(summary: dict) -> str | None:
@@ -1123,91 +1139,9 @@ def close_plant(plant: Plant | None, z: zenoh.Session) -> bool:
 
 
 # ====================================================================== CLI
-def parse_groups(text: str | None, n_agents: int | None):
-    """``--groups "0-7;8-15"`` → lists; else ``--agents N`` → N; else None (one per variable)."""
-    if text:
-        return wire.parse_groups(text)
-    if n_agents is not None and n_agents < 1:
-        raise ValueError(f"--agents {n_agents} is invalid: need at least 1")
-    return n_agents
-
-
-def domain_param(text: str) -> tuple[str, object]:
-    """``KEY=VALUE`` of ``--set``: the value as a Python literal (int, float, bool, ...) or,
-    failing that, the string (``argparse.ArgumentTypeError`` without ``=``)."""
-    key, sep, value = text.partition("=")
-    if not sep or not re.fullmatch(r"[A-Za-z_][\w.-]*", key):
-        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE (e.g. n=8)")
-    try:
-        return key, ast.literal_eval(value)
-    except (ValueError, SyntaxError):
-        return key, value
-
-
-def add_run_arguments(parser: argparse.ArgumentParser) -> None:
-    """Options shared by ``hswarm plant`` and ``hswarm run``."""
-    parser.add_argument("--swarm", default="demo", help="swarm name (keys hswarm/NAME/...)")
-    parser.add_argument(
-        "--agents",
-        type=int,
-        help="number of agents (contiguous groups of dimensions; default one per action "
-        "variable, 16 = one per bit for the bicycle)",
-    )
-    parser.add_argument(
-        "--groups", help="explicit dimension groups, e.g. '0-7;8-15' (overrides --agents)"
-    )
-    parser.add_argument(
-        "--steps", type=int, help="steps to run (default: the domain's test length)"
-    )
-    parser.add_argument(
-        "--deadline-ms", type=float, default=50.0, help="wait this long for a step's bits"
-    )
-    parser.add_argument(
-        "--gather", choices=GATHER, default="all",
-        help="all: wait for every live agent's bits (default); first: step as soon as every "
-        "dimension has a copy (with --replicas: the hedged request, slower copies come late)",
-    )
-    parser.add_argument(
-        "--replicas", type=int, default=1, metavar="K",
-        help="copies of every dimension, each on a different agent (agent i also holds the "
-        "groups of the K-1 agents before it); the plant decides each dimension by the sign of "
-        "the sum of the margins that arrived (default 1: no copies)",
-    )
-    parser.add_argument(
-        "--realtime", action="store_true",
-        help="keep the domain's clock: one step per control interval, gathered until the "
-        "period ends (or --deadline-ms, if sooner); the plant never waits longer",
-    )
-    parser.add_argument(
-        "--fallback", choices=FALLBACKS, default="hold",
-        help="what decides a dimension none of whose copies arrived in time: hold its last bit "
-        "(default), zero (the neutral action's bit), central (the plant's own decision of the "
-        "same policy: a degraded mode, reported as DEGRADED)",
-    )
-    parser.add_argument("--seed", type=int, default=0, help="env seed")
-    parser.add_argument(
-        "--set", dest="domain_params", action="append", type=domain_param, default=[],
-        metavar="KEY=VALUE",
-        help="a domain parameter of the env (repeatable), e.g. n=8 for the chain; the "
-        "policy must have been trained with the same")
-    parser.add_argument(
-        "--wait-timeout", type=float, default=60.0, help="seconds to wait for the agents"
-    )
-    parser.add_argument("--json", metavar="PATH", help="write the summary as JSON here")
-    parser.add_argument(
-        "--restart", action="store_true",
-        help="when an episode ends (the test length, or a fall), start the next one until "
-        "--steps are done (measurements over many steps; the summary counts episodes, and "
-        "terminated says whether the last one fell)")
-    parser.add_argument("--quiet", action="store_true", help="no live progress lines")
-    parser.add_argument("-v", "--verbose", action="store_true", help="log joins, deaths, drops")
-
-
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("domain", help="domain name: bicycle, pendulum, double_integrator")
-    parser.add_argument("--policy", metavar="FILE", required=True, help="policy file to serve")
-    add_run_arguments(parser)
-    session.add_arguments(parser)
+    """``hswarm plant``'s options: the fields of :class:`agents.options.PlantOptions`."""
+    add_arguments(parser, PlantOptions)
 
 
 def progress_line(p: Plant) -> str:
@@ -1293,37 +1227,39 @@ def _on_signal(signum, frame):  # noqa: ARG001
     raise _Stop()
 
 
-def main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace | PlantOptions) -> int:
+    """``hswarm plant``: options validated and outputs checked before the bus opens."""
+    try:
+        opts = args if isinstance(args, PlantOptions) else PlantOptions.from_args(args)
+        if opts.json is not None:
+            check_writable(opts.json, "--json")
+    except ValueError as exc:
+        print(f"hswarm plant: {exc}", file=sys.stderr)
+        return 2
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
+        level=logging.INFO if opts.verbose else logging.WARNING,
         format="%(asctime)s plant %(levelname)s %(message)s",
     )
     z = plant = None
     try:
-        policy = load_policy(args.policy)
-        confs = session.configs_from_args(args, "plant")
-        groups = parse_groups(args.groups, args.agents)
-        replicas = replicas_for(policy, args.replicas)
+        policy = load_policy(opts.policy)
+        confs = session.configs_from_args(opts, "plant")
         signal.signal(signal.SIGTERM, _on_signal)
         z = session.open_bus(confs)
-        plant = Plant(
-            z, args.swarm, args.domain, policy, groups,
-            deadline_ms=args.deadline_ms, realtime=args.realtime, seed=args.seed,
-            replicas=replicas, gather=args.gather, fallback=args.fallback,
-            domain_params=dict(args.domain_params),
-        )
-        steps = args.steps or plant.domain.test_max_steps
+        plant = Plant.from_options(z, opts, policy)
+        steps = opts.steps_of(plant.domain.test_max_steps)
         where = " | ".join(", ".join([*session.endpoints(c, "listen"),
                                       *session.endpoints(c, "connect")]) for c in confs)
         print(
-            f"plant {args.swarm}: {args.domain}, {len(plant.agents)} agents "
+            f"plant {opts.swarm}: {opts.domain}, {len(plant.agents)} agents "
             f"{[list(g) for g in plant.groups.values()]}, {plant.policy_kind} "
             f"{plant.policy_id[:12]}, zenoh {where}; waiting for agents...",
             flush=True,
         )
-        plant.wait_for_agents(args.wait_timeout)
-        prog = None if args.quiet else (lambda p: print(progress_line(p), flush=True))
-        summary = plant.run(steps, prog, restart=args.restart)
+        plant.wait_for_agents(opts.wait_timeout)
+        prog = None if opts.quiet else (lambda p: print(progress_line(p), flush=True))
+        summary = plant.run(steps, prog, restart=opts.restart)
+        summary["options"] = opts.as_dict()
     except (_Stop, KeyboardInterrupt):
         summary = plant.summary() if plant else None
     except (PolicyError, session.ConfigError, PlantError, ValueError) as exc:
@@ -1334,16 +1270,25 @@ def main(args: argparse.Namespace) -> int:
             close_plant(plant, z)
     if summary is None:
         return 130
-    return report_summary(summary, args.json, "hswarm plant")
+    return report_summary(summary, opts.json, "hswarm plant")
 
 
 def report_summary(summary: dict, json_path: str | None, label: str) -> int:
     """Print the summary table (and write ``json_path``), say on stderr if the system did not
-    stay up, and return the exit status (:func:`exit_status`)."""
+    stay up or an output could not be written, and return the exit status
+    (:func:`exit_status`): a write that fails after the run never loses the summary."""
     print(summary_table(summary), flush=True)
+    errors = list(summary.get("output_errors") or [])
     if json_path:
-        Path(json_path).write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"wrote {json_path}", flush=True)
+        try:
+            Path(json_path).write_text(json.dumps(summary, indent=2) + "\n")
+            print(f"wrote {json_path}", flush=True)
+        except OSError as exc:
+            errors.append(f"--json {json_path}: {exc.strerror or exc}")
+            summary["output_errors"] = errors
     if (why := verdict(summary)) is not None:
         print(f"{label}: {why}", file=sys.stderr)
+    for e in errors:
+        print(f"{label}: an output could not be written: {e} (exit status {EXIT_OUTPUT} unless "
+              "the run also fell)", file=sys.stderr)
     return exit_status(summary)

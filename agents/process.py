@@ -43,6 +43,7 @@ import numpy as np
 import zenoh
 
 from agents import bus, deciders, session, wire
+from agents.options import AgentOptions, add_arguments
 from hswarm.artifact import MAX_ARTIFACT_BYTES, PolicyError, load_policy, policy_from_bytes
 
 log = logging.getLogger("hswarm.agent")
@@ -654,7 +655,7 @@ def answer_chain(z, swarm: str, agent: str, link: deciders.ChainLink, prev: str 
 
 
 # ====================================================================== the process
-def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> int:
+def serve(args: AgentOptions, conf, report: dict, body, *, label: str) -> int:
     """The life of one decision process.
 
     Installs the stop signals (and the parent watch with ``--exit-with-parent``), opens the
@@ -704,118 +705,43 @@ def serve(args: argparse.Namespace, conf, report: dict, body, *, label: str) -> 
     return rc
 
 
-def _policy(z, args, swarm: str, received: Counter):
+def _policy(z, opts: AgentOptions, swarm: str, received: Counter):
     """``(policy, id)`` from ``--policy FILE`` or fetched over the bus; ``--policy-id`` checked.
     A slice's id is its parent's (the id the plant runs)."""
-    if args.policy:
-        pol = load_policy(args.policy)
+    if opts.policy:
+        pol = load_policy(opts.policy)
         pid = pol.policy_id if getattr(pol, "is_full", True) else (pol.parent_id or pol.policy_id)
-        if args.policy_id and pid != args.policy_id:
-            raise ValueError(f"{args.policy} is policy {pid[:16]}…, --policy-id asks for "
-                             f"{args.policy_id[:16]}…")
+        if opts.policy_id and pid != opts.policy_id:
+            raise ValueError(f"{opts.policy} is policy {pid[:16]}…, --policy-id asks for "
+                             f"{opts.policy_id[:16]}…")
         return pol, pid
-    return fetch_policy(z, swarm, args.policy_id, args.fetch_timeout, received)
+    return fetch_policy(z, swarm, opts.policy_id, opts.fetch_timeout, received)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--swarm", required=True, help="swarm name (the key prefix hswarm/NAME)")
-    parser.add_argument("--agent", help="this agent's id, e.g. agent_1 (not for --decider "
-                        "central)")
-    parser.add_argument("--dims", help="global dimensions held, e.g. 8-15 (not for central)")
-    parser.add_argument(
-        "--copies", help="with an ensemble policy: the copy (member) index of each --dims entry, "
-        "e.g. 0,0,1,1 (hswarm run --ensemble sets it)")
-    parser.add_argument(
-        "--decider", choices=deciders.KINDS, default="h",
-        help="h: this agent's H comparisons (default); chain: consecutive levels of a tree "
-        "policy after --prev (--coordination sequential); central: every agent's bits "
-        "(--names, --groups); echo: fixed bits, the transport floor of hswarm bench swarm",
-    )
-    parser.add_argument("--prev", help="chain: the agent before this one (none for the first)")
-    parser.add_argument("--next", help="chain: the agent after this one (none for the last)")
-    parser.add_argument("--names", help="central: the agent ids, comma-separated")
-    parser.add_argument("--groups", help="central: their dims, e.g. '0-7;8-15'")
-    parser.add_argument("--policy", metavar="FILE", help="policy file (else fetched from the bus)")
-    parser.add_argument(
-        "--policy-id", metavar="SHA256", help="require this policy id (checked after fetching)"
-    )
-    parser.add_argument(
-        "--fetch-timeout", type=float, default=30.0, help="seconds to wait for the policy"
-    )
-    parser.add_argument("--report", metavar="FILE", help="write the exit report (JSON) here")
-    parser.add_argument(
-        "--exit-with-parent",
-        action="store_true",
-        help="stop (as on SIGTERM) when the parent process dies (hswarm run sets this, so an "
-        "agent never outlives a killed launcher)",
-    )
-    parser.add_argument("-v", "--verbose", action="store_true", help="log every join and drop")
-    g = parser.add_argument_group("fault injection (drills, tests; set by hswarm run --fault)")
-    g.add_argument("--drop", type=float, default=0.0, metavar="P",
-                   help="skip each publication with probability P")
-    g.add_argument("--delay-ms", type=float, default=0.0, metavar="MS",
-                   help="hold each answer MS milliseconds before publishing it")
-    parser.add_argument("--seed", type=int, metavar="N",
-                        help="seed of the --drop and --explore draws (mixed with the agent's "
-                        "name; hswarm run passes its --seed); default: fresh entropy")
-    parser.add_argument("--explore", type=float, default=0.0, metavar="EPS",
-                        help="answer a state with uniformly random bits with probability EPS "
-                        "(exploration for recording: hswarm run --record --explore)")
-    # the name of the floor before --decider existed (kept for scripts)
-    parser.add_argument("--echo-floor", action="store_true", help=argparse.SUPPRESS)
-    session.add_arguments(parser)
+    """``hswarm agent``'s options: the fields of :class:`agents.options.AgentOptions`."""
+    add_arguments(parser, AgentOptions)
 
 
-def _parse(args: argparse.Namespace) -> tuple[str, str, list[tuple[str, tuple[int, ...]]]]:
-    """``(swarm, process name, speakers)`` from the options; ``ValueError`` names the fix."""
-    swarm = wire.check_name(args.swarm, "--swarm")
-    kind = args.decider
-    if kind == "central":
-        if not (args.names and args.groups):
-            raise ValueError("--decider central needs --names a,b,... and --groups '0-7;8-15'")
-        names = [wire.check_name(a, "--names") for a in args.names.split(",")]
-        groups = wire.parse_groups(args.groups)
-        if len(names) != len(groups):
-            raise ValueError(f"{len(names)} names but {len(groups)} groups")
-        return swarm, deciders.CENTRAL, [(a, tuple(g)) for a, g in zip(names, groups,
-                                                                           strict=True)]
-    if not (args.agent and args.dims):
-        raise ValueError(f"--decider {kind} needs --agent NAME and --dims (e.g. 8-15)")
-    agent = wire.check_name(args.agent, "--agent")
-    for opt in ("prev", "next"):
-        if getattr(args, opt):
-            if kind != "chain":
-                raise ValueError(f"--{opt} is for --decider chain only")
-            wire.check_name(getattr(args, opt), f"--{opt}")
-    return swarm, agent, [(agent, tuple(wire.parse_dims(args.dims)))]
-
-
-def main(args: argparse.Namespace) -> int:
-    if args.echo_floor:
-        args.decider = "echo"
-    name = args.agent or deciders.CENTRAL
+def main(args: argparse.Namespace | AgentOptions) -> int:
+    """``hswarm agent``: the options (validated before anything opens), then :func:`serve`
+    around the decider's loop."""
+    try:
+        opts = args if isinstance(args, AgentOptions) else AgentOptions.from_args(args)
+    except ValueError as exc:
+        print(f"hswarm agent: {exc}", file=sys.stderr)
+        return 2
+    name, kind, swarm, speakers = opts.name, opts.kind, opts.swarm, opts.speakers
     logging.basicConfig(
-        level=logging.INFO if args.verbose else logging.WARNING,
+        level=logging.INFO if opts.verbose else logging.WARNING,
         format=f"%(asctime)s agent {name} %(levelname)s %(message)s",
     )
     try:
-        swarm, name, speakers = _parse(args)
-        conf = session.configs_from_args(args, "agent", user=session.RUN_USER)
-        if not 0 <= args.explore <= 1:
-            raise ValueError(f"--explore {args.explore:g}: need a probability in [0, 1]")
-        if not 0 <= args.drop <= 1 or not 0 <= args.delay_ms <= 60_000:
-            raise ValueError(f"--drop {args.drop:g} / --delay-ms {args.delay_ms:g}: need a "
-                             "probability in [0, 1] and 0..60000 ms")
+        conf = session.configs_from_args(opts, "agent", user=session.RUN_USER)
     except (ValueError, session.ConfigError) as exc:
         print(f"hswarm agent: {exc}", file=sys.stderr)
         return 2
-    kind = args.decider
-    try:
-        copies = None if args.copies is None else [int(c) for c in args.copies.split(",")]
-    except ValueError:
-        print(f"hswarm agent: --copies {args.copies!r} is invalid: give comma-separated copy "
-              "indices, one per --dims entry", file=sys.stderr)
-        return 2
+    copies = opts.copy_indices
     report: dict = {"agent": name, "swarm": swarm,
                     "dims": sorted(i for _, g in speakers for i in g)}
     if kind != "h":
@@ -824,7 +750,7 @@ def main(args: argparse.Namespace) -> int:
     def body(z, received, published, drops) -> int:
         if kind == "echo":
             return answer_echo(z, swarm, name, speakers[0][1], received, published, report)
-        policy, pid = _policy(z, args, swarm, received)
+        policy, pid = _policy(z, opts, swarm, received)
         report["policy_id"] = pid
         if kind in ("h", "central"):
 
@@ -838,11 +764,11 @@ def main(args: argparse.Namespace) -> int:
             del policy
         else:
             link = deciders.ChainLink(policy, speakers[0][1])
-            return answer_chain(z, swarm, name, link, args.prev, args.next, pid,
-                                args.fetch_timeout, received, published, drops, report)
+            return answer_chain(z, swarm, name, link, opts.prev, opts.next, pid,
+                                opts.fetch_timeout, received, published, drops, report)
         log.info("ready: %s of policy %s", kind, pid[:12])
         return answer_states(z, swarm, pid, speakers, decide, received, published, drops,
-                             report, args.drop, args.delay_ms, remake=remake,
-                             explore=args.explore, seed=args.seed)
+                             report, opts.drop, opts.delay_ms, remake=remake,
+                             explore=opts.explore, seed=opts.seed)
 
-    return serve(args, conf, report, body, label=f"hswarm agent {name}")
+    return serve(opts, conf, report, body, label=f"hswarm agent {name}")

@@ -19,11 +19,12 @@ import sys
 import time
 
 from agents import secure, session
+from agents.options import ZenohOptions, add_arguments
 from agents.process import watch_parent
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    session.add_arguments(parser)
+    add_arguments(parser, ZenohOptions)
     parser.add_argument(
         "--write-secure-config",
         metavar="PATH",

@@ -77,45 +77,6 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add ``--zenoh-config``, ``--listen`` and ``--connect`` to a subcommand's parser."""
-    g = parser.add_argument_group("zenoh")
-    g.add_argument(
-        "--zenoh-config",
-        metavar="FILE.json5",
-        help="Zenoh configuration file replacing the embedded loopback peer default "
-        "(examples in deploy/zenoh/)",
-    )
-    g.add_argument(
-        "--listen",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to listen on, e.g. tcp/0.0.0.0:7460 (repeatable; overrides the config)",
-    )
-    g.add_argument(
-        "--connect",
-        action="append",
-        metavar="ENDPOINT",
-        help="endpoint to connect to, e.g. tcp/10.0.0.5:7447 (repeatable; overrides the config)",
-    )
-    g.add_argument(
-        "--plane",
-        action="append",
-        metavar="ENDPOINT",
-        help="a redundant plane: one Zenoh session per --plane (give two or more), each "
-        "meeting the others at ENDPOINT only -- an independent router's (client mode), or, in "
-        "peer mode, the plant's listener; every message goes on every plane and second copies "
-        "are discarded, so losing a plane changes nothing but its counters (agents/bus.py)",
-    )
-    g.add_argument(
-        "--cfg",
-        action="append",
-        metavar="KEY:VALUE",
-        help="set one configuration key to a JSON5 value, as zenohd does, e.g. "
-        "'transport/auth/usrpwd/user:\"agent_3\"' (repeatable, applied last)",
-    )
-
-
 def default_dict(role: str, endpoint: str = DEFAULT_ENDPOINT) -> dict:
     """The embedded default as a dict for ``role`` (the listener listens, the others connect)."""
     if role not in LISTENS:
@@ -230,11 +191,11 @@ def config_from_args(args: argparse.Namespace, role: str, user: str | None = Non
                      ) -> zenoh.Config:
     """:func:`make_config` from the options added by :func:`add_arguments`; with ``user``, the
     run's secret (:func:`run_secret_cfg`) is applied when the environment carries one."""
-    return make_config(
+    return make_config(  # an empty endpoint list is "not given", as argparse's None
         role,
         getattr(args, "zenoh_config", None),
-        getattr(args, "listen", None),
-        getattr(args, "connect", None),
+        getattr(args, "listen", None) or None,
+        getattr(args, "connect", None) or None,
         [*(getattr(args, "cfg", None) or []), *(run_secret_cfg(user) if user else [])],
     )
 
@@ -270,7 +231,8 @@ def configs_from_args(args: argparse.Namespace, role: str, user: str | None = No
     planes = getattr(args, "plane", None)
     if not planes:
         return [config_from_args(args, role, user)]
-    check_planes(planes, getattr(args, "listen", None), getattr(args, "connect", None))
+    check_planes(list(planes), getattr(args, "listen", None) or None,
+                 getattr(args, "connect", None) or None)
     return plane_configs(role, list(planes), getattr(args, "zenoh_config", None),
                          [*(getattr(args, "cfg", None) or []),
                           *(run_secret_cfg(user) if user else [])])

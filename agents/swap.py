@@ -17,6 +17,7 @@ import json
 import sys
 
 from agents import session, wire
+from agents.options import ZenohOptions, add_arguments
 from hswarm.artifact import PolicyError, load_policy
 
 
@@ -28,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         "picks about one second of steps ahead)")
     parser.add_argument("--timeout", type=float, default=15.0,
                         help="seconds to wait for the plant's answer")
-    session.add_arguments(parser)
+    add_arguments(parser, ZenohOptions)
 
 
 def request_swap(z, swarm: str, blob: bytes, at_step: int | None = None,

@@ -12,26 +12,35 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from dataclasses import dataclass
 
 from agents import launcher
+from agents.options import Options, add_arguments, opt
 from hswarm.lab.paper import PAPER, domain_key, split_overrides, train_policy
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainOptions(Options):
+    """How ``hswarm run`` trains when no ``--policy FILE`` is given."""
+
+    episodes: int | None = opt(None, group="training (without --policy)")
+    """training episodes (default 50, the paper's; the chain: 100 per h-alp-refine round)"""
+    train_seed: int = opt(0, group="training (without --policy)")
+    """training data seed"""
+    save_policy: str | None = opt(None, metavar="PATH", group="training (without --policy)")
+    """save the trained policy here"""
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
     launcher.configure(parser)
-    g = parser.add_argument_group("training (without --policy)")
-    g.add_argument(
-        "--episodes", type=int,
-        help="training episodes (default 50, the paper's; the chain: 100 per h-alp-refine round)"
-    )
-    g.add_argument("--train-seed", type=int, default=0, help="training data seed")
-    g.add_argument("--save-policy", metavar="PATH", help="save the trained policy here")
+    add_arguments(parser, TrainOptions)
 
 
 def trainer(args: argparse.Namespace):
     """The training callable :func:`agents.launcher.main` calls with a method name."""
 
     sets = dict(args.domain_params or [])  # every --set, read now (main then narrows the list)
+    topts = TrainOptions.from_args(args)
 
     def train(method: str):
         t0 = time.perf_counter()
@@ -39,13 +48,13 @@ def trainer(args: argparse.Namespace):
         if method == "h-alp":  # the launcher's default: the domain's (h-alp-refine on the chain)
             method = ds.run_method
         # the env's parameters (--set n=8) train the policy too, so the two match
-        kw = {"method": method, "seed": args.train_seed, **sets,
-              "episodes": ds.run_episodes if args.episodes is None else args.episodes}
+        kw = {"method": method, "seed": topts.train_seed, **sets,
+              "episodes": ds.run_episodes if topts.episodes is None else topts.episodes}
         policy = train_policy(args.domain, **kw)
         print(f"trained {policy.method} for {args.domain} in {time.perf_counter() - t0:.1f} s:"
               f" policy {policy.policy_id[:12]}", flush=True)
-        if args.save_policy:
-            print(f"saved {policy.save(args.save_policy)}", flush=True)
+        if topts.save_policy:
+            print(f"saved {policy.save(topts.save_policy)}", flush=True)
         return policy
 
     return train
