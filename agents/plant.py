@@ -57,7 +57,7 @@ import msgpack
 import numpy as np
 import zenoh
 
-from agents import session, wire
+from agents import keys, session, wire
 from agents.bus import bus_report
 from envs.swarm import SwarmEnv, parallel_env
 from hswarm.artifact import PolicyError, load_policy, policy_from_bytes, policy_kind
@@ -369,13 +369,13 @@ class Plant:
         self.fault_step: int | None = None  # agreement_after_faults counts from here
         self.agree_after = 0
         # keys
-        p = wire.swarm_prefix(self.swarm)
-        self.state_key = wire.state_key(self.swarm)
-        self.bits_prefix = f"{p}/bits/"
-        self.alive_prefix = f"{p}/alive/"
-        self.chain_prefix = f"{p}/chain/"  # agent-to-agent links of --coordination sequential
+        sw = self.swarm  # every key from the one table (agents.keys.KEYS)
+        self.state_key = wire.state_key(sw)
+        self.bits_prefix = keys.prefix("bits", sw)
+        self.alive_prefix = keys.prefix("alive", sw)
+        self.chain_prefix = keys.prefix("chain", sw)  # links of --coordination sequential
         self.chain_seen = 0
-        self.wake_key = f"{self.bits_prefix}_deadline"
+        self.wake_key = keys.expr("deadline", sw)
         self._nonce = os.urandom(8)
         self._death_wake = self._wake(DEATH)
         # state of the run
@@ -410,10 +410,12 @@ class Plant:
         self._th0 = time.thread_time()
         self._pack_state = wire.StatePacker(self.swarm, self.policy_id).pack
         # zenoh entities: channels, never callbacks
-        self._hot = z.declare_subscriber(f"{p}/bits/*", zenoh.handlers.FifoChannel(16384))
-        self._audit = z.declare_subscriber(f"{p}/**", zenoh.handlers.FifoChannel(16384))
+        self._hot = z.declare_subscriber(keys.expr("bits_all", sw),
+                                         zenoh.handlers.FifoChannel(16384))
+        self._audit = z.declare_subscriber(keys.expr("swarm", sw),
+                                           zenoh.handlers.FifoChannel(16384))
         self._live = z.liveliness().declare_subscriber(
-            f"{p}/alive/*", zenoh.handlers.FifoChannel(4096), history=True
+            keys.expr("alive_all", sw), zenoh.handlers.FifoChannel(4096), history=True
         )
         self._queryable = z.declare_queryable(
             wire.policy_key(self.swarm), zenoh.handlers.FifoChannel(256)
@@ -432,7 +434,7 @@ class Plant:
         # a second liveliness subscriber, on a thread: a death wakes a waiting gather at once
         # (the main thread still reads the first one, so all bookkeeping stays in one thread)
         self._live_watch = z.liveliness().declare_subscriber(
-            f"{p}/alive/*", zenoh.handlers.FifoChannel(4096))
+            keys.expr("alive_all", sw), zenoh.handlers.FifoChannel(4096))
         self._watcher = threading.Thread(target=self._watch_deaths, name="deaths", daemon=True)
         self._watcher.start()
         self._timer = threading.Thread(target=self._deadlines, name="deadline", daemon=True)

@@ -1,16 +1,19 @@
 """The secure router configuration: user/password authentication plus access control.
 
-Every process authenticates with a user name (``plant``, ``agent_0`` ... ``agent_{n-1}``) and the
-router (default permission ``deny``) lets
+Every process authenticates with a user name (``plant``, ``agent_0`` ... ``agent_{n-1}``,
+``admin`` for ``hswarm swap``) and the router (default permission ``deny``) lets each do exactly
+what the key table (:data:`agents.keys.KEYS`) gives its role, and forwards (egress) to each
+what its role must hear -- the rules are generated from the table (:func:`acl_rules`):
 
-* each agent put only on its own bits key ``hswarm/<swarm>/bits/<agent>``, declare a liveliness
-  token only on ``hswarm/<swarm>/alive/<agent>``, subscribe only to ``hswarm/<swarm>/state`` and
-  query only ``hswarm/<swarm>/policy``;
-* the plant put only on ``hswarm/<swarm>/state``, serve ``hswarm/<swarm>/policy`` and subscribe to
-  the bits and liveliness of the swarm;
+* each agent puts only on its own bits key ``hswarm/<swarm>/bits/<agent>``, declares a
+  liveliness token only on ``hswarm/<swarm>/alive/<agent>``, subscribes only to the state and
+  the swap announcements and queries only ``hswarm/<swarm>/policy``;
+* the plant puts only the state and the swap announcements, serves the policy and
+  ``hswarm/<swarm>/admin/swap`` and subscribes to the swarm's bits, liveliness and audit;
+* ``admin`` may only query ``hswarm/<swarm>/admin/swap`` (a live swap).
 
-and forwards (egress) what each side legitimately subscribed to.  Everything else is dropped by
-the router: a client that puts on another agent's bits key reaches nobody.
+Everything else is dropped by the router: a client that puts on another agent's bits key
+reaches nobody, an agent cannot ask for a swap.
 
 ``deploy/zenoh/secure-router.json5`` is :func:`secure_router_dict` for swarm ``demo`` with 16
 agents; ``hswarm router --write-secure-config PATH --swarm NAME --agents N`` writes another.
@@ -21,7 +24,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from agents import wire
+from agents import keys, wire
 
 ALL_DECLS = ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"]
 
@@ -31,106 +34,60 @@ def agent_names(n: int) -> list[str]:
     return [f"agent_{i}" for i in range(n)]
 
 
+def acl_rules(swarm: str, agents: list[str],
+              roles: tuple[str, ...] = (keys.PLANT, keys.AGENT, keys.ADMIN)
+              ) -> tuple[list[dict], list[dict], list[dict]]:
+    """``(rules, subjects, policies)`` of the access control, generated from the key table
+    (:func:`agents.keys.acl_grants`): per role and flow one rule for each set of messages
+    allowed on the same key expressions.  Rules that hold for every agent are shared
+    (``agents-...``); an agent's own keys are its own rules (``agent_3-...``)."""
+    grants = keys.acl_grants(swarm, agents, roles)
+    # (subject, flow) -> key expression -> messages; an agent's grants split into shared ones
+    # (the same for every agent) and its own
+    per: dict[tuple[str, str], dict[str, set[str]]] = {}
+    for g in grants:
+        shared = g.role == keys.AGENT and all(
+            keys.Grant(g.role, a, g.flow, g.message, g.key_expr) in grants for a in agents)
+        subj = "agents" if shared else g.who
+        per.setdefault((subj, g.flow), {}).setdefault(g.key_expr, set()).add(g.message)
+    rules: list[dict] = []
+    names: dict[str, list[str]] = {}
+    for (subj, flow), exprs in per.items():
+        by_msgs: dict[tuple[str, ...], list[str]] = {}
+        for e, msgs in exprs.items():
+            by_msgs.setdefault(tuple(m for m in keys.ACL_MESSAGES if m in msgs), []).append(e)
+        for i, (msgs, es) in enumerate(sorted(by_msgs.items())):
+            rid = f"{subj}-{flow}-{i}"
+            rules.append({"id": rid, "permission": "allow", "flows": [flow],
+                          "messages": list(msgs), "key_exprs": sorted(es)})
+            names.setdefault(subj, []).append(rid)
+    subjects: list[dict] = []
+    policies: list[dict] = []
+    users = ([keys.PLANT] if keys.PLANT in roles else []) + (
+        list(agents) if keys.AGENT in roles else []) + (
+        [keys.ADMIN_USER] if keys.ADMIN in roles else [])
+    for u in users:
+        subjects.append({"id": u, "usernames": [u]})
+        own = names.get(u, [])
+        policies.append({"id": u, "rules": own + (names.get("agents", []) if u in agents
+                                                   else []), "subjects": [u]})
+    return rules, subjects, policies
+
+
 def secure_router_dict(
     swarm: str,
     agents: list[str],
     listen: str = "tcp/0.0.0.0:7447",
     dictionary_file: str = "credentials.txt",
 ) -> dict:
-    """The router configuration for ``swarm`` with the given agent names (see module doc)."""
+    """The router configuration for ``swarm`` with the given agent names (see module doc);
+    its access control is generated from the key table (:func:`acl_rules`)."""
     wire.check_name(swarm, "swarm")
     for a in agents:
         wire.check_name(a, "agent")
-    p = wire.swarm_prefix(swarm)
-    rules: list[dict] = [
-        {
-            "id": "plant-ingress",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["put"],
-            "key_exprs": [wire.state_key(swarm)],
-        },
-        {
-            "id": "plant-serve",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["declare_queryable", "reply"],
-            "key_exprs": [wire.policy_key(swarm)],
-        },
-        {
-            "id": "plant-listen",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
-            "key_exprs": [f"{p}/bits/*", f"{p}/alive/*", f"{p}/**"],
-        },
-        {
-            "id": "plant-egress",
-            "permission": "allow",
-            "flows": ["egress"],
-            "messages": ["put", "query", "liveliness_token", "declare_subscriber"]
-            + ["declare_queryable", "declare_liveliness_subscriber"],
-            "key_exprs": [f"{p}/**"],
-        },
-        {
-            "id": "agents-listen",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["declare_subscriber"],
-            "key_exprs": [wire.state_key(swarm)],
-        },
-        {
-            "id": "agents-fetch",
-            "permission": "allow",
-            "flows": ["ingress"],
-            "messages": ["query"],
-            "key_exprs": [wire.policy_key(swarm)],
-        },
-        {
-            "id": "agents-egress",
-            "permission": "allow",
-            "flows": ["egress"],
-            "messages": ["put", "reply"],
-            "key_exprs": [wire.state_key(swarm), wire.policy_key(swarm)],
-        },
-        {
-            # the plant's subscriber (hswarm/<swarm>/**) must reach the agents' publishers,
-            # which send only where a matching subscriber is declared
-            "id": "agents-learn",
-            "permission": "allow",
-            "flows": ["egress"],
-            "messages": ["declare_subscriber", "declare_queryable"],
-            "key_exprs": [f"{p}/**", f"{p}/bits/*", wire.policy_key(swarm)],
-        },
-    ]
-    subjects: list[dict] = [{"id": "plant", "usernames": ["plant"]}]
-    policies: list[dict] = [
-        {
-            "id": "plant",
-            "rules": ["plant-ingress", "plant-serve", "plant-listen", "plant-egress"],
-            "subjects": ["plant"],
-        },
-    ]
-    for a in agents:
-        rules.append(
-            {
-                "id": f"{a}-own",
-                "permission": "allow",
-                "flows": ["ingress"],
-                "messages": ["put", "liveliness_token"],
-                "key_exprs": [wire.bits_key(swarm, a), wire.alive_key(swarm, a)],
-            }
-        )
-        subjects.append({"id": a, "usernames": [a]})
-        policies.append(
-            {
-                "id": a,
-                "rules": [
-                    f"{a}-own", "agents-listen", "agents-fetch", "agents-egress", "agents-learn"
-                ],
-                "subjects": [a],
-            }
-        )
+        if a in (keys.PLANT, keys.ADMIN_USER):
+            raise ValueError(f"agent name {a!r} is taken by the {a} role")
+    rules, subjects, policies = acl_rules(swarm, agents)
     return {
         "mode": "router",
         "listen": {"endpoints": [listen]},
@@ -153,8 +110,10 @@ def secure_router_dict(
 HEADER = """\
 // hswarm secure router: user/password authentication + access control (default deny).
 // Generated by `hswarm router --write-secure-config` for swarm "{swarm}" with {n} agents.
-// Each agent may put only on hswarm/{swarm}/bits/<its user name>, the plant only on
-// hswarm/{swarm}/state. Passwords live in {dictionary_file} (one `user:password` per line,
+// The rules are generated from the key table (agents/keys.py): each agent may put only on
+// hswarm/{swarm}/bits/<its user name>, the plant only on hswarm/{swarm}/state and .../swap;
+// only user "admin" (hswarm swap) may query hswarm/{swarm}/admin/swap.
+// Passwords live in {dictionary_file} (one `user:password` per line,
 // path relative to the router's working directory): CHANGE THEM before any real deployment.
 // Run: hswarm router --zenoh-config secure-router.json5   (from deploy/zenoh/)
 """
@@ -176,8 +135,9 @@ def write_secure_config(
 
 
 def write_credentials(path: str | Path, agents: list[str], secret: str = "change-me") -> Path:
-    """A demo credentials dictionary: ``user:password`` for the plant and every agent."""
-    lines = [f"{u}:{u}-{secret}" for u in ["plant", *agents]]
+    """A demo credentials dictionary: ``user:password`` for the plant, every agent and the
+    admin identity of ``hswarm swap`` (:data:`agents.keys.ADMIN_USER`)."""
+    lines = [f"{u}:{u}-{secret}" for u in ["plant", *agents, keys.ADMIN_USER]]
     path = Path(path)
     path.write_text("\n".join(lines) + "\n")
     return path
@@ -219,11 +179,13 @@ def mtls_router_dict(
         name = s.pop("usernames")[0]
         s["cert_common_names"] = [plant if name == "plant" else name]
     if routers:
+        grants = keys.acl_grants(swarm, agents, (keys.ROUTER,))
+        for flow in (keys.INGRESS, keys.EGRESS):  # one rule, both ways, as the table says
+            assert {g.message for g in grants if g.flow == flow} == set(keys.ACL_MESSAGES)
         acl["rules"].append({
-            "id": "routers-all", "permission": "allow", "flows": ["ingress", "egress"],
-            "messages": ["put", "delete", "query", "reply", "liveliness_token",
-                         "liveliness_query", *ALL_DECLS],
-            "key_exprs": [f"{wire.swarm_prefix(swarm)}/**"],
+            "id": "routers-all", "permission": "allow", "flows": [keys.INGRESS, keys.EGRESS],
+            "messages": list(keys.ACL_MESSAGES),
+            "key_exprs": sorted({g.key_expr for g in grants}),
         })
         acl["subjects"].append({"id": "routers", "cert_common_names": list(routers)})
         acl["policies"].append({"id": "routers", "rules": ["routers-all"],
@@ -236,7 +198,9 @@ MTLS_ROUTER_HEADER = """\
 // the swarm's CA (`hswarm certs`), and the access control (default deny) matches the
 // certificate's common name: agent_3's certificate may put only on hswarm/{swarm}/bits/agent_3
 // and declare only the token hswarm/{swarm}/alive/agent_3, only the plant's may put the state
-// and serve the policy; router0/router1 (a second router linked to this one) pass everything.
+// and the swap announcements and serve the policy, only "admin"'s may ask for a live swap
+// (hswarm certs --client admin); router0/router1 (a second router linked to this one) pass
+// everything. The rules are generated from the key table (agents/keys.py).
 // Generated by agents.secure.mtls_router_dict for swarm "{swarm}" with {n} agents. Paths are
 // relative to the working directory, whose tls/ holds ca.crt, router.crt and router.key:
 //   cd /etc/hswarm/zenoh && hswarm router --zenoh-config mtls-router.json5

@@ -15,7 +15,8 @@ Messages (every map carries ``v``, the schema version, and ``swarm``):
   because Zenoh's low-latency transport does not fragment messages (a single message must fit in
   one 64 KiB batch); the receiver joins the chunks and checks the hash against ``policy_id``.
 
-Liveliness tokens live on ``hswarm/<swarm>/alive/<agent>``.
+Liveliness tokens live on ``hswarm/<swarm>/alive/<agent>``.  Every key is a row of the one
+table :data:`agents.keys.KEYS`; the ``*_key`` functions here are built from it.
 
 The hot path encodes with :class:`StatePacker` and :class:`BitsPacker`: the fields that never
 change during a run (version, swarm, agent, dims, policy id) are packed once, and a message is
@@ -38,6 +39,8 @@ from dataclasses import dataclass, field
 
 import msgpack
 import numpy as np
+
+from agents import keys
 
 SCHEMA_VERSION = 2  # 2: binary float64 state (1: a list of floats)
 MAX_MESSAGE_BYTES = 1 << 20  # no protocol message comes near this; bigger is garbage
@@ -116,38 +119,43 @@ def check_name(name: str, what: str = "name") -> str:
 
 
 def state_key(swarm: str) -> str:
-    return f"hswarm/{swarm}/state"
+    """Where the plant publishes the state (:data:`agents.keys.KEYS` row ``state``)."""
+    return keys.expr("state", swarm)
 
 
 def bits_key(swarm: str, agent: str) -> str:
-    return f"hswarm/{swarm}/bits/{agent}"
+    """Where ``agent`` publishes its bits (row ``bits``)."""
+    return keys.expr("bits", swarm, agent)
 
 
 def alive_key(swarm: str, agent: str) -> str:
-    return f"hswarm/{swarm}/alive/{agent}"
+    """``agent``'s liveliness token (row ``alive``)."""
+    return keys.expr("alive", swarm, agent)
 
 
 def chain_key(swarm: str, agent: str) -> str:
     """Where ``agent`` hears the bits decided before it (``--coordination sequential``)."""
-    return f"hswarm/{swarm}/chain/{agent}"
+    return keys.expr("chain", swarm, agent)
 
 
 def policy_key(swarm: str) -> str:
-    return f"hswarm/{swarm}/policy"
+    """The plant's policy queryable (row ``policy``)."""
+    return keys.expr("policy", swarm)
 
 
 def swap_key(swarm: str) -> str:
     """Where the plant announces a live policy swap (:class:`Swap`)."""
-    return f"hswarm/{swarm}/swap"
+    return keys.expr("swap", swarm)
 
 
 def admin_swap_key(swarm: str) -> str:
     """The plant's queryable for ``hswarm swap`` (payload: a policy artifact)."""
-    return f"hswarm/{swarm}/admin/swap"
+    return keys.expr("admin_swap", swarm)
 
 
 def swarm_prefix(swarm: str) -> str:
-    return f"hswarm/{swarm}"
+    """``hswarm/<swarm>``, below which every key of the swarm lies."""
+    return keys.swarm_prefix(swarm)
 
 
 # ------------------------------------------------------------------------------- messages

@@ -49,7 +49,7 @@ def test_secure_router_file_is_generated_from_the_code(tmp_path) -> None:
     body = json.loads(text[text.index("{"):])
     assert body == secure.secure_router_dict("demo", secure.agent_names(16))
     users = [ln.split(":")[0] for ln in (ZDIR / "credentials.txt").read_text().split()]
-    assert users == ["plant", *secure.agent_names(16)]
+    assert users == ["plant", *secure.agent_names(16), "admin"]
 
 
 def _exec_start(unit: Path, env_file: Path, instance: str = "") -> list[str]:
