@@ -327,12 +327,12 @@ def key_violations(table: tuple[Key, ...] = KEYS, uses: Iterable[Use] = (),
         for op, other, did, missing in pairs:
             if not k.roles(op):
                 continue
-            # session-local traffic must be heard by its own role (in the same process)
+            # session-local traffic must be heard by its own role (in the same process); the
+            # audit's catch-all (hswarm/<swarm>/**) hears everything, so it does not count
             hearers = set(k.roles(op)) if k.local else set(ROLES)
             if not any(intersects(k.expr(swarm), k2.expr(swarm))
+                       and not k2.template.endswith("/**")
                        and hearers & set(k2.roles(other)) for k2 in table):
-                if op == SUBSCRIBE and k.name == "swarm":  # the audit hears what exists
-                    continue
                 bad.append(f"key {k.name!r} ({k.template}) {did} by "
                            f"{', '.join(k.roles(op))} but {missing}")
     for u in uses:
