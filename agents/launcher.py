@@ -37,7 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from agents import deciders, session, wire
+from agents import certs, deciders, keys, secure, session, wire
 from agents.options import (  # noqa: F401 (Fault, parse_fault: the launcher's public names)
     FAULT_KINDS,
     STEP_FAULTS,
@@ -59,6 +59,7 @@ from agents.plant import (
     report_summary,
 )
 from agents.process import REPORT_PREFIX
+from envs.swarm import parallel_env
 from hswarm.artifact import PolicyError, load_policy, policy_kind
 from hswarm.ensemble import EnsemblePolicy
 
@@ -153,12 +154,15 @@ def argv_of(opts: AgentOptions | list[str]) -> list[str]:
 
 
 def start(cmds: dict[str, AgentOptions | list[str]], workdir: Path, log_suffix: str = "",
-          env_extra: dict[str, str] | None = None) -> dict[str, subprocess.Popen]:
+          env_extra: dict[str, str] | Callable[[str], dict[str, str]] | None = None
+          ) -> dict[str, subprocess.Popen]:
     """Start every process (a decider's options or an argv; ``env_extra`` added to their
-    environment, e.g. the run's secret); stdout/stderr go to ``workdir/<name><log_suffix>.log``."""
-    env = dict(os.environ, **CHILD_ENV, **(env_extra or {}))
+    environment, e.g. the run's secret -- or a function of the process name, for a credential
+    per process); stdout/stderr go to ``workdir/<name><log_suffix>.log``."""
     procs: dict[str, subprocess.Popen] = {}
     for name, cmd in cmds.items():
+        more = env_extra(name) if callable(env_extra) else env_extra
+        env = dict(os.environ, **CHILD_ENV, **(more or {}))
         with open(workdir / f"{name}{log_suffix}.log", "wb") as out:
             procs[name] = subprocess.Popen(argv_of(cmd), stdout=out, stderr=subprocess.STDOUT,
                                            stdin=subprocess.DEVNULL, env=env)
@@ -346,7 +350,9 @@ def _endpoints(opts: RunOptions) -> tuple[ZenohOptions, list[str], str | None]:
     routers (every process their client), or the plant's loopback listener, or the user's."""
     zen = ZenohOptions(zenoh_config=opts.zenoh_config, listen=opts.listen, connect=opts.connect,
                        plane=opts.plane, cfg=opts.cfg)
-    router_eps = [f"tcp/127.0.0.1:{session.free_port()}" for _ in range(opts.routers)]
+    n_routers = max(opts.routers, 1) if opts.security != "secret" else opts.routers
+    scheme = "tls" if opts.security == "mtls" else "tcp"
+    router_eps = [f"{scheme}/127.0.0.1:{session.free_port()}" for _ in range(n_routers)]
     if router_eps:
         zen = zen.replace(cfg=(*zen.cfg, 'mode:"client"'),
                           **({"connect": tuple(router_eps)} if len(router_eps) == 1
@@ -370,6 +376,68 @@ def _agents_base(opts: RunOptions, zen: ZenohOptions, policy_id: str, endpoint: 
     return {"swarm": opts.swarm, "policy_id": policy_id, "zenoh_config": zen.zenoh_config,
             "cfg": zen.cfg, "plane": zen.plane, "connect": connect, "explore": opts.explore,
             "seed": opts.seed if seeded else None}
+
+
+@dataclass
+class _Identities:
+    """Who is who in an access-controlled run (``--security acl|mtls``): the routers'
+    configurations, the settings every client adds (``{who}`` = its name), the plant's own, and
+    each child's environment (its own password, never on a command line)."""
+
+    router_config: dict[str, Path]
+    client: ZenohOptions
+    plant_cfg: list[str]
+    env: dict[str, dict[str, str]]
+    authentication: str
+
+    def env_of(self, name: str) -> dict[str, str]:
+        return self.env.get(name, {})
+
+
+def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], workdir: Path
+                ) -> _Identities | None:
+    """The per-process identities of ``--security acl`` (a password each, in a 0600
+    dictionary only the routers read) or ``mtls`` (a per-run CA, a certificate each); the
+    routers' access control is generated from the key table for this swarm's agents."""
+    if opts.security == "secret":
+        return None
+    names = list(parallel_env(opts.domain, opts.group_spec,
+                              **dict(opts.domain_params)).possible_agents)
+    routers = [f"router{r}" for r in range(len(router_eps))]
+    conf: dict[str, Path] = {}
+    if opts.security == "acl":
+        pw = {who: secrets.token_urlsafe(18) for who in ["plant", *names, keys.ADMIN_USER]}
+        users = workdir / f".credentials-{os.getpid()}"
+        fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.writelines(f"{who}:{p}\n" for who, p in pw.items())
+        for r, ep in zip(routers, router_eps, strict=True):
+            conf[r] = workdir / f"{r}.json5"
+            conf[r].write_text(json.dumps(secure.secure_router_dict(
+                opts.swarm, names, listen=ep, dictionary_file=str(users)), indent=1))
+        return _Identities(
+            conf, zen, ['transport/auth/usrpwd/user:"plant"',
+                        f"transport/auth/usrpwd/password:{json.dumps(pw['plant'])}"],
+            {a: {session.SECRET_ENV: pw[a], session.USER_ENV: a} for a in names},
+            "per-process passwords; router access control from the key table")
+    tls = workdir / "tls"
+    paths = certs.make_all(tls, ["plant", *names], {r: ["127.0.0.1", "localhost"]
+                                                     for r in routers})
+    ca = str(paths["ca"][1])
+    for r, ep in zip(routers, router_eps, strict=True):
+        key_path, cert_path = paths[r]
+        conf[r] = workdir / f"{r}.json5"
+        conf[r].write_text(json.dumps(secure.mtls_router_dict(
+            opts.swarm, names, ca, str(cert_path), str(key_path), listen=ep,
+            routers=tuple(routers)), indent=1))
+    client = workdir / "mtls-client.json5"
+    client.write_text(json.dumps(secure.mtls_client_dict(
+        ca, str(tls / "plant.crt"), str(tls / "plant.key"), list(router_eps)), indent=1))
+    who_cfg = (f'transport/link/tls/connect_certificate:"{tls}/{WHO}.crt"',
+               f'transport/link/tls/connect_private_key:"{tls}/{WHO}.key"')
+    return _Identities(conf, zen.replace(zenoh_config=str(client), cfg=(*zen.cfg, *who_cfg)),
+                       [], {}, "mutual TLS: a certificate per process; router access control "
+                       "from the key table")
 
 
 def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
@@ -413,18 +481,28 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
             stack.callback(users.unlink, missing_ok=True)  # the secret does not outlive the run
             plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
             env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
+        ids = _identities(opts, zen, router_eps, workdir)
+        if ids is not None:
+            zen, plant_cfg = ids.client, [*plant_cfg, *ids.plant_cfg,
+                                          *(c.replace(WHO, "plant") for c in ids.client.cfg
+                                            if c not in zen.cfg)]
         if zen.plane:
             confs = session.plane_configs("plant", list(zen.plane), zen.zenoh_config, plant_cfg)
         else:
-            confs = [session.make_config("plant", zen.zenoh_config, list(zen.listen) or None,
-                                         list(zen.connect) or None, plant_cfg)]
+            confs = [session.make_config(  # a client of our routers listens nowhere
+                "plant", zen.zenoh_config, [] if router_eps else list(zen.listen) or None,
+                list(zen.connect) or None, plant_cfg)]
             if endpoint is None:
                 eps = session.endpoints(confs[0], "listen")
                 endpoint = eps[0].replace("0.0.0.0", "127.0.0.1") if eps else None
         stack.callback(lambda: st.reports.update(read_reports(workdir, st.procs)))
-        router_cmds = {f"router{r}": [*HSWARM, "router", "--listen", ep, "--ready-file",
-                                      str(workdir / f"router{r}.ready"), "--exit-with-parent"]
-                       for r, ep in enumerate(router_eps)}
+        router_cmds = {f"router{r}": [
+            *HSWARM, "router", *(["--zenoh-config", str(ids.router_config[f"router{r}"])]
+                                 if ids is not None else []),
+            "--listen", ep, "--ready-file", str(workdir / f"router{r}.ready"),
+            "--exit-with-parent"] for r, ep in enumerate(router_eps)}
+        if ids is not None:  # each process's own credential, through its environment
+            env_extra = ids.env_of  # type: ignore[assignment]
         router_procs: dict[str, subprocess.Popen] = {}
         stack.callback(lambda: st.router_codes.update(stop_agents(router_procs)))
         if router_cmds:
@@ -512,8 +590,9 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
         faults=plan.applied,
         routers={"started": len(router_cmds), "endpoints": router_eps,
                  "exit_codes": st.router_codes} if router_cmds else None,
-        authentication=("per-run secret" if auth else "from the configuration"
-                        if (zen.own_auth or zen.zenoh_config) else "none"),
+        authentication=(ids.authentication if ids is not None else "per-run secret" if auth
+                        else "from the configuration" if (zen.own_auth or zen.zenoh_config)
+                        else "none"),
         output_errors=st.output_errors,
         interrupted=interrupted,
     )

@@ -491,7 +491,7 @@ class PlantOptions(SwarmOptions, ZenohOptions):
 #: ``hswarm run`` options the plant of ``hswarm plant`` does not take.
 RUN_ONLY = ("policy", "ensemble", "coordination", "fault", "record", "explore", "swap_policy",
             "swap_at", "no_auth", "routers", "echo", "warmup", "chunk_bytes", "every",
-            "workdir", "auth")
+            "workdir", "auth", "security")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -532,6 +532,12 @@ class RunOptions(SwarmOptions, ZenohOptions):
     """start N hswarm router processes on loopback (router0, ...) and make every process their
     client; N >= 2: redundant planes (every process holds a session to each, agents/bus.py), so
     --fault kill:router0@STEP changes only counters"""
+    security: Literal["secret", "acl", "mtls"] = "secret"
+    """secret: one per-run secret (Zenoh user/password) shared by the run's processes on the
+    loopback star or its routers; acl: the run's routers (--routers, at least 1) enforce the key
+    table's access control and every process authenticates as itself (its own per-run password,
+    handed through its environment); mtls: the same with a per-run CA and a certificate per
+    process (common name = its name) over TLS links"""
     # programmatic options (benchmarks, tests): on the command line, not in --help
     echo: bool = opt(False, hidden=True)
     """h agents answer with fixed bits (the transport floor of hswarm bench swarm)"""
@@ -605,7 +611,20 @@ class RunOptions(SwarmOptions, ZenohOptions):
                 self.steps is not None and self.swap_at >= self.steps)):
             raise OptionError(f"--swap-at {self.swap_at} is outside the run's 1.."
                               f"{'STEPS-1' if self.steps is None else self.steps - 1}")
+        _one_of(self.security, ("secret", "acl", "mtls"), "--security")
+        if self.security != "secret":
+            if mode != "h":
+                raise OptionError(f"--security {self.security} with --coordination {mode}: the "
+                                  "key table's access control has identities for the plant and "
+                                  "H agents only (use --coordination h)")
+            if self.zenoh_config or self.connect or self.plane or self.listen:
+                raise OptionError(f"--security {self.security} starts its own routers: drop "
+                                  "--zenoh-config/--connect/--plane/--listen")
+            if self.no_auth or self.auth == "off":
+                raise OptionError(f"--security {self.security} with --no-auth: an access-"
+                                  "controlled run authenticates every process")
         if self.every < 1 or self.warmup < 0 or self.chunk_bytes < 1024:
+
             raise OptionError("every >= 1, warmup >= 0 and chunk_bytes >= 1024")
         for path, option in ((self.record, "--record"), (self.json, "--json")):
             if path is not None and not str(path).strip():
@@ -621,6 +640,8 @@ class RunOptions(SwarmOptions, ZenohOptions):
         """Whether this run carries a per-run secret: by default on our own loopback star or
         routers; someone else's configuration (a file, --connect, --plane, --cfg auth) keeps its
         own."""
+        if self.security != "secret":  # every process authenticates as itself instead
+            return False
         if self.auth != "default" or self.no_auth:
             return self.auth == "on" and not self.no_auth
         return not (self.zenoh_config or self.connect or self.plane or self.own_auth)

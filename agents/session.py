@@ -205,15 +205,20 @@ def config_from_args(args: argparse.Namespace, role: str, user: str | None = Non
 SECRET_ENV = "HSWARM_RUN_SECRET"
 RUN_USER = "hswarm-run"  # the one user name of a run's processes (the secret is what counts)
 DICTIONARY_ENV = "HSWARM_RUN_DICTIONARY"
+#: With ``hswarm run --security acl`` each process authenticates as itself: its user name
+#: (and its own password in :data:`SECRET_ENV`) come through its environment.
+USER_ENV = "HSWARM_RUN_USER"
 
 
 def run_secret_cfg(user: str, secret: str | None = None, dictionary: str | None = None
                    ) -> list[str]:
     """The ``--cfg`` settings that make ``user`` authenticate with the run's secret (Zenoh
     user/password) and require it of every peer (the run's dictionary file); ``secret`` and
-    ``dictionary`` default to the environment's (:data:`SECRET_ENV`, :data:`DICTIONARY_ENV`),
-    and without a secret there is nothing to apply."""
-    secret = secret if secret is not None else os.environ.get(SECRET_ENV)
+    ``dictionary`` default to the environment's (:data:`SECRET_ENV`, :data:`DICTIONARY_ENV`;
+    then :data:`USER_ENV`, if set, names the user), and without a secret there is nothing to
+    apply."""
+    if secret is None:  # the environment's: with --security acl, its own user name too
+        secret, user = os.environ.get(SECRET_ENV), os.environ.get(USER_ENV) or user
     dictionary = dictionary if dictionary is not None else os.environ.get(DICTIONARY_ENV)
     if not secret:
         return []
