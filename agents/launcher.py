@@ -350,9 +350,8 @@ def _endpoints(opts: RunOptions) -> tuple[ZenohOptions, list[str], str | None]:
     routers (every process their client), or the plant's loopback listener, or the user's."""
     zen = ZenohOptions(zenoh_config=opts.zenoh_config, listen=opts.listen, connect=opts.connect,
                        plane=opts.plane, cfg=opts.cfg)
-    n_routers = max(opts.routers, 1) if opts.security != "secret" else opts.routers
     scheme = "tls" if opts.security == "mtls" else "tcp"
-    router_eps = [f"{scheme}/127.0.0.1:{session.free_port()}" for _ in range(n_routers)]
+    router_eps = [f"{scheme}/127.0.0.1:{session.free_port()}" for _ in range(opts.n_routers)]
     if router_eps:
         zen = zen.replace(cfg=(*zen.cfg, 'mode:"client"'),
                           **({"connect": tuple(router_eps)} if len(router_eps) == 1

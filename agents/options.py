@@ -303,12 +303,12 @@ class Fault:
 
     def __str__(self) -> str:
         if self.kind == "flip":
-            return f"flip:{self.p!r}"
+            return f"flip:{self.p:g}"
         if self.kind == "drop":
-            return f"drop:{self.agent}:{self.p!r}"
+            return f"drop:{self.agent}:{self.p:g}"
         if self.kind == "delay":
-            return f"delay:{self.agent}:{self.ms!r}"
-        return f"{self.kind}:{self.agent}@{self.step}" + (f"+{self.ms!r}" if self.ms else "")
+            return f"delay:{self.agent}:{self.ms:g}"
+        return f"{self.kind}:{self.agent}@{self.step}" + (f"+{self.ms:g}" if self.ms else "")
 
     @property
     def at_step(self) -> bool:
@@ -579,9 +579,9 @@ class RunOptions(SwarmOptions, ZenohOptions):
         if self.ensemble is not None and self.policy:
             raise OptionError("--ensemble K with --policy: --ensemble trains the members; to "
                               "run given policies as an ensemble, repeat --policy FILE instead")
-        if self.ensemble is not None and mode == "sequential":
-            raise OptionError("--ensemble with --coordination sequential: an ensemble is of H "
-                              "policies (use --coordination h or central)")
+        if self.ensemble is not None and mode != "h":
+            raise OptionError(f"--ensemble with --coordination {mode}: an ensemble's members "
+                              "decide one copy each of every dimension (use --coordination h)")
         _prob(self.explore, "--explore")
         kind = "echo" if self.echo else deciders.KIND_OF_MODE[mode]
         if self.explore and "explore" not in deciders.SUPPORTS[kind]:
@@ -596,7 +596,7 @@ class RunOptions(SwarmOptions, ZenohOptions):
             if re.fullmatch(r"router\d+", f.agent) and not f.at_step:
                 raise OptionError(f"--fault {f}: a router can be killed, frozen or restarted "
                                   "at a step, not given drop or delay")
-            if re.fullmatch(r"router\d+", f.agent) and int(f.agent[6:]) >= self.routers:
+            if re.fullmatch(r"router\d+", f.agent) and int(f.agent[6:]) >= self.n_routers:
                 raise OptionError(f"--fault {f} with --routers {self.routers}: this run starts "
                                   f"no {f.agent}")
             if f.at_step and self.steps is not None and f.step >= self.steps:
@@ -629,6 +629,11 @@ class RunOptions(SwarmOptions, ZenohOptions):
         for path, option in ((self.record, "--record"), (self.json, "--json")):
             if path is not None and not str(path).strip():
                 raise OptionError(f"{option} needs a file name")
+
+    @property
+    def n_routers(self) -> int:
+        """The routers this run starts (``--security acl|mtls`` needs at least one)."""
+        return max(self.routers, 1) if self.security != "secret" else self.routers
 
     @property
     def faults(self) -> list[Fault]:

@@ -157,6 +157,7 @@ def test_the_launchers_child_argv_reads_back_as_the_options_it_built(tmp_path) -
     ({"coordination": "central", "replicas": 2}, ["--replicas", "--coordination central"]),
     ({"coordination": "central", "routers": 2}, ["--coordination central", "--routers"]),
     ({"coordination": "sequential", "ensemble": 3}, ["--ensemble", "--coordination"]),
+    ({"coordination": "central", "ensemble": 3}, ["--ensemble", "--coordination central"]),
     ({"ensemble": 3, "policy": ("a.npz",)}, ["--ensemble", "--policy"]),
     ({"swap_policy": "p.npz"}, ["--swap-policy", "--swap-at"]),
     ({"swap_at": 10}, ["--swap-policy", "--swap-at"]),
