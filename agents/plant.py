@@ -382,6 +382,8 @@ class Plant:
         self.alive: dict[str, bool] = dict.fromkeys(self.agents, False)
         self.deaths: Counter[str] = Counter()
         self.joins: Counter[str] = Counter()
+        self.rejoined: Counter[str] = Counter()  # rejoins whose agent then answered a step
+        self._rejoining: set[str] = set()  # back by liveliness, no bits accepted yet
         self.drops = wire.DropCounter(log)
         self.unexpected_keys: Counter[str] = Counter()
         self.foreign_state = 0
@@ -443,7 +445,10 @@ class Plant:
 
     # ------------------------------------------------------------------ threads
     def _serve_policy(self) -> None:
-        """Answer ``hswarm/<swarm>/policy?chunk=i[;policy_id=...]`` with chunk ``i``."""
+        """Answer ``hswarm/<swarm>/policy?chunk=i[;policy_id=...]`` with chunk ``i``: of the
+        policy asked for, of the running one when none is named, and of the running one too when
+        the id asked for was replaced by a live swap (the chunks carry their own id: an agent
+        started with the replaced ``--policy-id``, e.g. restarted, learns the current one)."""
         key = wire.policy_key(self.swarm)
         while True:
             try:
@@ -457,6 +462,8 @@ class Plant:
                 i = int(raw) if raw.isdigit() else -1
                 served = self._served  # one read: the main thread replaces the dict whole
                 chunks = served.get(want) if want else served.get(self.policy_id)
+                if chunks is None and want in self._replaced:  # the swap's successor
+                    chunks = served.get(self.policy_id)
                 if chunks is None:
                     q.reply_err(
                         f"this plant serves policy {self.policy_id}, not {want}".encode()
@@ -566,11 +573,14 @@ class Plant:
                 self.alive[agent] = True
                 self.joins[agent] += 1
                 ev = "join" if self.joins[agent] == 1 else "rejoin"
+                if ev == "rejoin":  # counted in rejoins once it answers (gather)
+                    self._rejoining.add(agent)
                 self.events.append({"t": t, "step": self.steps, "agent": agent, "event": ev})
                 log.info("%s %s at step %d", agent, ev, self.steps)
         else:
             if self.alive[agent]:
                 self.alive[agent] = False
+                self._rejoining.discard(agent)
                 self.deaths[agent] += 1
                 self.events.append({"t": t, "step": self.steps, "agent": agent, "event": "death"})
                 log.warning("%s died at step %d (liveliness token gone)", agent, self.steps)
@@ -725,6 +735,9 @@ class Plant:
             self._hot_sample(extra, k, got, waiting)
         if len(got) > 1 and len({b.policy_id for b in got.values()}) > 1:
             self.mixed_steps += 1  # never, by construction: checked, not assumed
+        for a in self._rejoining.intersection(got):  # back, and its bits were accepted
+            self._rejoining.discard(a)
+            self.rejoined[a] += 1
         covered_early = uncovered is not None and not uncovered and not hit_deadline
         for a in self.agents:
             if a not in got:
@@ -1061,7 +1074,11 @@ class Plant:
             "bit_changes": self._changes.tolist(),
             "steps_with_held_dimensions": self.steps_uncovered,
             "deaths": dict(self.deaths),
-            "rejoins": {a: c - 1 for a, c in self.joins.items() if c > 1},
+            # a rejoin counts once the agent's bits were accepted again; not_back: agents that
+            # died and were, at the end, gone or back without an accepted answer
+            "rejoins": dict(self.rejoined),
+            "not_back": sorted(a for a in self.deaths
+                               if not self.alive[a] or a in self._rejoining),
             "events": self.events,
             "policy_id": self.policy_id,
             "policy_kind": self.policy_kind,
@@ -1272,7 +1289,9 @@ def summary_table(s: dict) -> str:
         ("agreement", f"{s['agreement']:.4f}" + (
             "" if s.get("agreement_after_faults") is None
             else f"  (after the first fault {s['agreement_after_faults']:.4f})")),
-        ("deaths / rejoins", f"{s['deaths'] or 0} / {s['rejoins'] or 0}"),
+        ("deaths / rejoins", f"{s['deaths'] or 0} / {s['rejoins'] or 0}" + (
+            f"  NOT BACK: {', '.join(s['not_back'])} (no accepted bits since the death)"
+            if s.get("not_back") else "")),
         *([("policy swaps", "; ".join(
             f"{w['policy_id'][:12]} from step {w['step']}"
             + (f" ({w['agents_switched']} agents switched, slowest fetch "

@@ -61,11 +61,16 @@ def fetch_policy(
     expected_id: str | None = None,
     timeout: float = 30.0,
     received: Counter | None = None,
+    follow: bool = False,
 ):
     """Fetch the policy artifact from ``hswarm/<swarm>/policy``; retry until ``timeout``.
 
     Returns ``(policy, policy_id)`` (an ``HPolicy``, ``EnsemblePolicy`` or ``TreePolicy``, by
-    the artifact's kind).  Nothing is trusted: a reply declaring more than
+    the artifact's kind).  ``follow``: when the plant answers a query for ``expected_id`` with
+    another policy's chunks -- it does so once that id was replaced by a live swap -- fetch and
+    run that one (the policy the running agents switched to); a reply of ``expected_id`` itself
+    is still preferred.  Without ``follow`` only ``expected_id`` is accepted.  Nothing is
+    trusted: a reply declaring more than
     :data:`~hswarm.artifact.MAX_ARTIFACT_BYTES` is refused unread, and a reply that does not
     verify (damaged, another id) is not fatal -- its replier is no longer heard and the fetch
     asks again, so a rogue queryable cannot keep an agent from the real plant's policy.  Raises
@@ -78,6 +83,7 @@ def fetch_policy(
         parts: list[wire.PolicyChunk] = []
         sources: set[str] = set()
         count, pid = 1, expected_id
+        successor = None  # chunk 0 of the policy that replaced expected_id (with follow)
         while len(parts) < count:
             i = len(parts)
             sel = f"{key}?chunk={i}" + (f";policy_id={pid}" if pid else "")
@@ -97,7 +103,7 @@ def fetch_policy(
                 except wire.WireError as exc:
                     last = f"invalid policy chunk ({exc.cause}: {exc})"
                     continue
-                if c.swarm != swarm or (pid and c.policy_id != pid) or c.index != i:
+                if c.swarm != swarm or c.index != i:
                     last = f"chunk for another swarm/policy/index ({c.swarm}, {c.policy_id[:12]})"
                     continue
                 if i and (c.count != count or c.size != parts[0].size):
@@ -107,9 +113,21 @@ def fetch_policy(
                     last = (f"a reply declares a {c.size}-byte policy (at most "
                             f"{MAX_ARTIFACT_BYTES} in {c.count} chunks): refused unread")
                     continue
+                if pid and c.policy_id != pid:
+                    if follow and i == 0:  # the plant's answer once pid was swapped out
+                        successor = successor or (c, who)  # unless pid itself is offered too
+                        last = f"policy {pid[:12]} was replaced by {c.policy_id[:12]}"
+                    else:
+                        last = f"chunk of another policy ({c.policy_id[:12]}, not {pid[:12]})"
+                    continue
                 got = c
                 sources.add(who)
                 break
+            if got is None and successor is not None:  # expected_id was swapped out
+                got, who = successor
+                sources.add(who)
+                log.warning("the plant replaced policy %s by %s (a live swap): running %s",
+                            pid[:12], got.policy_id[:12], got.policy_id[:12])
             if got is None:
                 break
             if i == 0:
@@ -128,7 +146,7 @@ def fetch_policy(
                     log.warning("bad policy reply, asking again: %s", last)
                     time.sleep(0.2)
                     continue
-                if expected_id and pol.policy_id != expected_id:
+                if expected_id and pol.policy_id != expected_id and pol.policy_id != pid:
                     last = (f"the plant serves policy {pol.policy_id[:16]}…, --policy-id asks "
                             f"for {expected_id[:16]}…: start the plant with the intended policy")
                     bad |= sources
@@ -714,7 +732,10 @@ def _policy(z, args, swarm: str, received: Counter):
             raise ValueError(f"{args.policy} is policy {pid[:16]}…, --policy-id asks for "
                              f"{args.policy_id[:16]}…")
         return pol, pid
-    return fetch_policy(z, swarm, args.policy_id, args.fetch_timeout, received)
+    # an H or central agent follows live swaps anyway: started with a replaced id (restarted
+    # after a swap), it runs the plant's current policy; a chain link keeps its pin
+    return fetch_policy(z, swarm, args.policy_id, args.fetch_timeout, received,
+                        follow=args.decider in ("h", "central"))
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
