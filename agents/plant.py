@@ -323,6 +323,15 @@ class Plant:
             raise PlantError(f"--gather {gather!r} is unknown: use one of {', '.join(GATHER)}")
         self.gather_first = gather == "first"
         self.gather_mode = gather
+        # what --gather first must cover before it steps: a copy of every dimension; with an
+        # ensemble a copy of every (dimension, member) -- only then is the soft vote the
+        # ensemble's decision (every member votes), so the hedge waits for every live agent
+        if self.policy_kind == "h-ensemble":
+            self._cover = {a: tuple(zip(g, self.copies[a], strict=True))
+                           for a, g in self.groups.items()}
+        else:
+            self._cover = {a: tuple(g) for a, g in self.groups.items()}
+        self._cover_all = frozenset(x for c in self._cover.values() for x in c)
         if fallback not in FALLBACKS:
             raise PlantError(f"--fallback {fallback!r} is unknown: use one of "
                              f"{', '.join(FALLBACKS)}")
@@ -713,7 +722,7 @@ class Plant:
         self._arm_q.put((k, due))
         self.states_sent += 1
         hit_deadline = False
-        uncovered = set(range(len(self._last_bits))) if self.gather_first else None
+        uncovered = set(self._cover_all) if self.gather_first else None
         counted = 0
         while waiting:
             if self._hot_sample(self._hot.recv(), k, got, waiting):
@@ -721,7 +730,7 @@ class Plant:
                 break
             if uncovered is not None and len(got) > counted:  # --gather first: stop once
                 for a in list(got)[counted:]:  # every dimension has a copy
-                    uncovered.difference_update(self.groups[a])
+                    uncovered.difference_update(self._cover[a])
                 counted = len(got)
                 if not uncovered:
                     break

@@ -19,7 +19,7 @@ def pend(tmp_path_factory):
     d = tmp_path_factory.mktemp("compose")
     old = train_policy("pendulum", "h-alp", episodes=20, seed=0, run=0)
     new = train_policy("pendulum", "h-alp", episodes=20, seed=0, run=1)
-    ens = train_policy("pendulum", "h-alp-ens3", episodes=20, seed=0)
+    ens = train_policy("pendulum", "h-alp-ens3", episodes=50, seed=0)  # balances 300 steps
     return {"old": old, "new": new, "ens": ens, "old_file": str(old.save(d / "old.npz")),
             "new_file": str(new.save(d / "new.npz")), "ens_file": str(ens.save(d / "ens.npz"))}
 
@@ -64,3 +64,50 @@ def test_an_agent_that_never_comes_back_is_not_a_rejoin(pend) -> None:
     assert s["deaths"] == {"agent_1": 1} and s["rejoins"] == {}
     assert s["not_back"] == ["agent_1"]
     assert "NOT BACK: agent_1" in summary_table(s)
+
+
+# ---------------------------------------------------------------------- 2. the hedged gather
+@pytest.mark.timeout(150)
+def test_gather_first_does_not_wait_for_a_slow_copy_and_gather_all_does(pend) -> None:
+    """2 agents, 2 copies: each agent holds every dimension, and agent_1 holds each answer
+    20 ms. Under --gather first the plant steps on agent_0's copy: agent_1 is counted as not
+    waited for on (nearly) every step and its bits come late, nothing is missing; under
+    --gather all it waits for agent_1 every time (none late, none not waited for)."""
+    from agents.launcher import parse_fault, run
+
+    slow = [parse_fault("delay:agent_1:20")]
+    n = 200
+    first = run("h", "pendulum", pend["old"], 2, steps=n, swarm="hedge1", deadline_ms=2000,
+                replicas=2, gather="first", faults=slow)
+    every = run("h", "pendulum", pend["old"], 2, steps=n, swarm="hedge2", deadline_ms=2000,
+                replicas=2, gather="all", faults=slow)
+    for s in (first, every):
+        assert s["steps"] == n and s["missing_bits"] == 0 and s["held_bits"] == 0
+        assert s["deadline_steps"] == 0 and s["agreement"] == 1.0
+    assert first["gather"] == "first" and first["not_waited_for"] >= 0.9 * n
+    # the slow copy's answers, for steps already taken (it answers the newest queued state)
+    assert first["late_bits"] > 0
+    assert every["not_waited_for"] == 0 and every["late_bits"] == 0
+
+
+@pytest.mark.timeout(150)
+def test_gather_first_with_an_ensemble_keeps_the_ensembles_decision(pend, tmp_path) -> None:
+    """3 member files as one ensemble, 3 agents, 3 copies, --gather first, agents 1 and 2 slow:
+    every agent holds every dimension, so one copy of each came from agent_0 alone -- a mix of
+    members, not their vote. The hedge waits for a copy of every (dimension, member), so every
+    step is the ensemble's decision."""
+    import json
+
+    from swarm_helpers import hswarm
+
+    files = [str(m.save(tmp_path / f"m{r}.npz")) for r, m in enumerate(pend["ens"].members)]
+    out = tmp_path / "s.json"
+    r = hswarm("run", "pendulum", *sum((["--policy", f] for f in files), []), "--agents", "3",
+               "--steps", "300", "--gather", "first", "--deadline-ms", "2000",
+               "--fault", "delay:agent_1:5", "--fault", "delay:agent_2:5",
+               "--json", str(out), "--quiet", timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    s = json.loads(out.read_text())
+    assert s["policy_kind"] == "h-ensemble" and s["replicas"] == 3 and s["gather"] == "first"
+    assert s["steps"] == 300 and s["missing_bits"] == 0 and s["held_bits"] == 0
+    assert s["agreement"] == 1.0
