@@ -42,11 +42,13 @@ from agents.plant import (
     Plant,
     PlantError,
     add_run_arguments,
+    check_outputs,
     close_plant,
     parse_groups,
     progress_line,
     replicas_for,
     report_summary,
+    swap_lead_steps,
 )
 from agents.process import REPORT_PREFIX
 from hswarm.artifact import PolicyError, load_policy, policy_kind
@@ -411,6 +413,38 @@ def check_endpoints(routers: int, planes: list[str] | None, listen: list[str] | 
     session.check_planes(planes, listen, connect)
 
 
+def check_fault_steps(faults: list[Fault] | None, n_steps: int) -> None:
+    """Every fault applied at a step falls inside the run's ``n_steps`` (``ValueError``)."""
+    for f in faults or []:
+        if f.at_step and not f.step < n_steps:
+            raise ValueError(f"--fault {f} is at step {f.step}, but the run has {n_steps} steps "
+                             f"(0..{n_steps - 1}): move it or raise --steps")
+
+
+def check_swap_at(swap_at: int | None, n_steps: int, lead: int) -> None:
+    """``--swap-at`` leaves the swap its announcement lead (``lead`` steps,
+    :attr:`Plant.swap_lead`) and takes effect before the run's last step (``ValueError``)."""
+    if swap_at is not None and not lead < int(swap_at) < n_steps:
+        raise ValueError(f"--swap-at {swap_at} is outside {lead + 1}..{n_steps - 1}: a swap is "
+                         f"announced {lead} steps ahead and must take effect before the run "
+                         f"ends at step {n_steps}: pick a step in that range (or raise --steps)")
+
+
+def check_steps(domain: str, steps: int | None, faults: list[Fault] | None,
+                swap_at: int | None, domain_params: dict | None = None) -> None:
+    """``--steps``, the fault steps and ``--swap-at`` against the domain's run (its test length
+    when ``steps`` is not given, its control period for the swap's lead), before anything
+    starts or trains (``ValueError``)."""
+    import envs  # the domain's clock and test length (no env, no Zenoh)
+
+    if steps is not None and steps < 1:
+        raise ValueError(f"--steps {steps} is invalid: need at least 1")
+    dom = envs.domain(domain, **(domain_params or {}))
+    n_steps = int(steps or dom.test_max_steps)
+    check_fault_steps(faults, n_steps)
+    check_swap_at(swap_at, n_steps, swap_lead_steps(dom.dt))
+
+
 def check_mode(mode: str, zenoh_config: str | None, connect: list[str] | None,
                replicas: int = 1) -> None:
     """What the coordination modes other than ``h`` do not support (``ValueError``)."""
@@ -491,6 +525,7 @@ def run(
     check_mode(mode, zenoh_config, connect or planes or (["router"] if routers else None),
                replicas)
     check_endpoints(routers, planes, listen, connect)
+    check_outputs({"--record": record})
     own_auth = any("transport/auth" in c for c in cfg or [])
     if auth is None:  # our own star or routers: a per-run secret; someone else's: their config
         auth = not (zenoh_config or connect or planes or own_auth)
@@ -552,6 +587,7 @@ def run(
     procs: dict[str, subprocess.Popen] = {}
     plan: FaultPlan | None = None
     summary, interrupted, codes = None, False, {}
+    output_errors: list[str] = []  # outputs that could not be written after the run
     try:
         plant = Plant(z, swarm, domain, policy, groups, deadline_ms=deadline_ms,
                       realtime=realtime, seed=seed, warmup=warmup, chunk_bytes=chunk_bytes,
@@ -561,6 +597,8 @@ def run(
         if mode == "sequential":
             deciders.chain_order(plant.groups, policy.d)
         n_steps = int(steps or plant.domain.test_max_steps)
+        check_fault_steps(faults, n_steps)
+        check_swap_at(None if swap is None else swap[1], n_steps, plant.swap_lead)
         cmds = commands(mode, swarm, plant.groups,
                         zenoh_args_for_agents(zenoh_config, cfg, connect, endpoint, planes),
                         workdir,
@@ -594,8 +632,6 @@ def run(
         if swap is not None:
             new_policy, swap_step = swap
             announce_at = max(1, int(swap_step) - plant.swap_lead)
-            if not 0 < int(swap_step) < n_steps:
-                raise ValueError(f"--swap-at {swap_step} is outside the run's 1..{n_steps - 1}")
             swap_hook = on_step
 
             def on_step(plant, procs):  # noqa: F811 (the swap first, then the caller's)
@@ -637,9 +673,13 @@ def run(
     finally:
         if record is not None and plant is not None:  # nothing recorded is lost
             rec = plant.samples()
-            saved = rec.save(record)
-            if say is not None:
-                say(f"recorded {len(rec)} transitions to {saved}")
+            try:
+                saved = rec.save(record)
+                if say is not None:
+                    say(f"recorded {len(rec)} transitions to {saved}")
+            except OSError as exc:  # e.g. the directory removed during the run
+                output_errors.append(f"--record {record}: could not write the {len(rec)} "
+                                     f"transitions ({exc.strerror or exc})")
         if plan is not None:
             plan.close()
         codes = stop_agents(procs) if procs else {}
@@ -676,6 +716,7 @@ def run(
         authentication=("per-run secret" if auth else
                         "from the configuration" if (own_auth or zenoh_config) else "none"),
         interrupted=interrupted,
+        output_errors=output_errors,
     )
     return summary
 
@@ -771,6 +812,8 @@ def main(args: argparse.Namespace, train: Callable[[str], object] | None = None)
         check_mode(mode, args.zenoh_config, args.connect or args.plane or
                    (["router"] if args.routers else None), args.replicas)  # before training
         check_endpoints(args.routers, args.plane, args.listen, args.connect)
+        check_outputs({"--json": args.json, "--record": args.record})  # before training
+        check_steps(args.domain, args.steps, faults, args.swap_at, dict(args.domain_params))
         session.make_config("plant", args.zenoh_config, args.listen, args.connect,
                             [c.replace(WHO, "plant") for c in args.cfg or []])
         if args.ensemble is not None and not 2 <= args.ensemble <= 9:

@@ -820,7 +820,7 @@ class Plant:
     def swap_lead(self) -> int:
         """Steps between a swap's announcement and its activation by default: one second of
         control periods, at least 50 steps (time for every agent to fetch and verify)."""
-        return max(50, int(round(1.0 / float(self.domain.dt))))
+        return swap_lead_steps(self.domain.dt)
 
     def swap(self, policy, at_step: int | None = None, lead_steps: int | None = None) -> int:
         """Announce ``policy`` to replace the running one from step ``at_step`` on (default:
@@ -1099,6 +1099,8 @@ class Plant:
             "old_policy_bits": self.old_policy_bits,
             "recorded": None if self._rec is None else len(self._rec["a"]),
             "mixed_steps": self.mixed_steps,
+            # outputs that could not be written after the run (--record, --json): exit status 4
+            "output_errors": [],
             # redundant planes (--plane): receipts per plane, second copies discarded, and
             # each plane losing / regaining its tokens (None: one session)
             "bus": bus_report(self.z),
@@ -1125,11 +1127,43 @@ class Plant:
 #: Exit status of ``hswarm run``/``hswarm plant`` when the controlled system did not stay up
 #: (the episode terminated: the bicycle or pendulum fell, the double integrator left its box).
 EXIT_FELL = 3
+#: Exit status when the run finished but an output (``--json``, ``--record``) could not be
+#: written: the summary was printed, stderr names the file and the cause.  It wins over
+#: :data:`EXIT_FELL` (stderr says that too): a script must not read a file that is not there.
+EXIT_OUTPUT = 4
 
 
 def exit_status(summary: dict) -> int:
-    """0 if the system stayed up for the whole run, :data:`EXIT_FELL` if it terminated."""
+    """0 if the system stayed up for the whole run and every output was written,
+    :data:`EXIT_OUTPUT` if an output could not be written (``output_errors``), else
+    :data:`EXIT_FELL` if it terminated."""
+    if summary.get("output_errors"):
+        return EXIT_OUTPUT
     return EXIT_FELL if summary.get("terminated") else 0
+
+
+def swap_lead_steps(dt: float) -> int:
+    """A live swap's announcement lead (:attr:`Plant.swap_lead`) for a control period ``dt``
+    (s): one second of control periods, at least 50 steps."""
+    return max(50, int(round(1.0 / float(dt))))
+
+
+def check_outputs(paths: dict[str, str | os.PathLike | None]) -> None:
+    """Every output file (option -> path; ``None``: not asked for) can be created, before
+    anything runs: ``ValueError`` naming the option, the path and the fix."""
+    for option, path in paths.items():
+        if path is None:
+            continue
+        f = Path(path)
+        parent = f.parent if str(f.parent) else Path(".")
+        if f.is_dir():
+            raise ValueError(f"{option} {path} is a directory: give a file name in it")
+        if not parent.is_dir():
+            raise ValueError(f"{option} {path}: the directory {parent} does not exist: create "
+                             "it first or write elsewhere")
+        if not os.access(parent, os.W_OK | os.X_OK) or (f.exists() and not os.access(f, os.W_OK)):
+            raise ValueError(f"{option} {path} is not writable by this user: write elsewhere "
+                             "or fix the permissions")
 
 
 def verdict(summary: dict) -> str | None:
@@ -1137,7 +1171,7 @@ def verdict(summary: dict) -> str | None:
     if summary.get("terminated"):
         why = f" ({summary['stop_reason']})" if summary.get("stop_reason") else ""
         return (f"the {summary['domain']} did not stay up: the episode terminated at step "
-                f"{summary['steps']}{why} (exit status {EXIT_FELL})")
+                f"{summary['steps']}{why} (exit status {exit_status(summary)})")
     return None
 
 
@@ -1328,6 +1362,7 @@ def main(args: argparse.Namespace) -> int:
     )
     z = plant = None
     try:
+        check_outputs({"--json": args.json})  # before the swarm, not after its run
         policy = load_policy(args.policy)
         confs = session.configs_from_args(args, "plant")
         groups = parse_groups(args.groups, args.agents)
@@ -1366,12 +1401,20 @@ def main(args: argparse.Namespace) -> int:
 
 
 def report_summary(summary: dict, json_path: str | None, label: str) -> int:
-    """Print the summary table (and write ``json_path``), say on stderr if the system did not
-    stay up, and return the exit status (:func:`exit_status`)."""
+    """Print the summary table (and write ``json_path``), say on stderr if an output could not
+    be written (``output_errors``: after the table) or the system did not stay up, and return
+    the exit status (:func:`exit_status`)."""
     print(summary_table(summary), flush=True)
     if json_path:
-        Path(json_path).write_text(json.dumps(summary, indent=2) + "\n")
-        print(f"wrote {json_path}", flush=True)
+        try:
+            Path(json_path).write_text(json.dumps(summary, indent=2) + "\n")
+            print(f"wrote {json_path}", flush=True)
+        except OSError as exc:  # after the run (e.g. the directory was removed meanwhile)
+            summary["output_errors"] = [*summary.get("output_errors", []), (
+                f"--json {json_path}: could not write the summary "
+                f"({exc.strerror or exc}); it is printed above")]
+    for err in summary.get("output_errors", []):
+        print(f"{label}: {err} (exit status {EXIT_OUTPUT})", file=sys.stderr)
     if (why := verdict(summary)) is not None:
         print(f"{label}: {why}", file=sys.stderr)
     return exit_status(summary)

@@ -5,6 +5,8 @@ the file, never the summary."""
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 #: long enough that a restarted process (~1 s to start) answers a few hundred steps
@@ -111,3 +113,85 @@ def test_gather_first_with_an_ensemble_keeps_the_ensembles_decision(pend, tmp_pa
     assert s["policy_kind"] == "h-ensemble" and s["replicas"] == 3 and s["gather"] == "first"
     assert s["steps"] == 300 and s["missing_bits"] == 0 and s["held_bits"] == 0
     assert s["agreement"] == 1.0
+
+
+# ---------------------------------------------------------------------- 3. outputs and steps
+PRE_RUN = {
+    "record dir missing (training)": (["--episodes", "5", "--record", "/nonexistent/x.npz"],
+                                      "--record /nonexistent/x.npz: the directory /nonexistent "
+                                      "does not exist"),
+    "json dir missing": (["--policy", "{old}", "--json", "/nonexistent/x.json"],
+                         "--json /nonexistent/x.json: the directory"),
+    "json is a directory": (["--policy", "{old}", "--json", "{tmp}"], "is a directory"),
+    "swap inside the lead": (["--policy", "{old}", "--swap-policy", "{new}", "--swap-at", "1"],
+                             "--swap-at 1 is outside 51..2999"),
+    "swap after the run": (["--policy", "{old}", "--steps", "300", "--swap-policy", "{new}",
+                            "--swap-at", "300"], "--swap-at 300 is outside 51..299"),
+    "fault after the run": (["--policy", "{old}", "--steps", "300", "--fault",
+                             "kill:agent_0@300"], "--fault kill:agent_0@300 is at step 300"),
+    "restart after the run (training)": (["--episodes", "5", "--steps", "300", "--fault",
+                                          "restart:agent_0@5000"], "raise --steps"),
+}
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("case", list(PRE_RUN))
+def test_outputs_and_steps_are_checked_before_anything_starts(case, pend, tmp_path) -> None:
+    from swarm_helpers import hswarm
+
+    extra, msg = PRE_RUN[case]
+    subst = {"old": pend["old_file"], "new": pend["new_file"], "tmp": str(tmp_path)}
+    r = hswarm("run", "pendulum", "--agents", "2", *[a.format(**subst) for a in extra],
+               timeout=90)
+    assert r.returncode == 2, (r.returncode, r.stdout[-1000:], r.stderr[-2000:])
+    assert msg in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+    assert len(r.stderr.strip().splitlines()) == 1, r.stderr  # one line
+    # before training and before any process
+    assert "trained" not in r.stdout and "waiting for them to join" not in r.stdout, r.stdout
+
+
+@pytest.mark.timeout(60)
+def test_hswarm_plant_checks_its_json_path_first(pend) -> None:
+    from swarm_helpers import hswarm
+
+    r = hswarm("plant", "pendulum", "--policy", pend["old_file"], "--json",
+               "/nonexistent/x.json", "--wait-timeout", "60", timeout=50)
+    assert r.returncode == 2 and "--json /nonexistent/x.json" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and "waiting for agents" not in r.stdout
+
+
+@pytest.mark.timeout(150)
+def test_an_output_lost_after_the_run_keeps_the_summary_and_says_so(pend, tmp_path) -> None:
+    """The output directory is removed while the swarm runs: the summary is printed, then one
+    error per output, and the exit status is 4 (ran, an output could not be written)."""
+    import shutil
+    import subprocess
+    import sys
+
+    from agents.plant import EXIT_OUTPUT
+
+    out = tmp_path / "out"
+    out.mkdir()
+    cmd = [sys.executable, "-m", "hswarm.cli", "run", "pendulum", "--policy", pend["old_file"],
+           "--agents", "2", "--steps", "1500", "--quiet", "--deadline-ms", "2000",
+           "--fault", "delay:agent_0:2",  # >= 3 s of stepping after the join
+           "--json", str(out / "s.json"), "--record", str(out / "r.npz")]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        head = []
+        while "running 1500 steps" not in (line := p.stdout.readline()):
+            assert line, ("".join(head), p.stderr.read())
+            head.append(line)
+        shutil.rmtree(out)  # the swarm is stepping now
+        stdout, stderr = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == EXIT_OUTPUT == 4, (p.returncode, stdout[-1500:], stderr[-2000:])
+    assert "Traceback" not in stderr, stderr
+    assert re.search(r"^ +steps +1500$", stdout, re.M) and "agreement" in stdout, stdout
+    errors = stderr.strip().splitlines()
+    assert any(e.startswith(f"hswarm run: --json {out / 's.json'}: could not write")
+               for e in errors), stderr
+    assert any(e.startswith(f"hswarm run: --record {out / 'r.npz'}: could not write")
+               for e in errors), stderr
