@@ -504,7 +504,8 @@ def run(
     returning ``False`` ends the run; ``procs`` maps names to processes: replace an entry to have
     a restarted agent stopped at the end too.  The summary adds ``coordination``,
     ``processes``, ``agent_reports``, ``agent_exit_codes``, ``agent_to_agent_messages``,
-    ``agents_without_report``, ``startup_s``, ``faults`` (as applied) and ``interrupted``.
+    ``agents_without_report``, ``startup_s``, ``faults`` (as applied), ``interrupted`` and
+    ``output_errors`` (``record`` could not be written after the run: exit status 4).
     ``record``: save every transition as applied (:meth:`Plant.samples`) to this ``.npz``
     (also when interrupted); ``explore``: the agents' ε (``hswarm agent --explore``).
     ``swap``: ``(policy, step)`` -- a live swap to ``policy`` active from ``step`` (announced
