@@ -701,7 +701,11 @@ def run(
         fetched = {a: e for a, r in reports.items() for e in r.get("swaps", [])
                    if e.get("policy_id") == sw["policy_id"] and "fetch_s" in e}
         sw["agents_switched"] = len(fetched)
-        sw["agents_not_switched"] = sorted(set(reports) - set(fetched))
+        # an incarnation started after the swap (a restart) fetched the new policy at its start
+        sw["agents_started_on_it"] = sorted(a for a, r in reports.items() if a not in fetched
+                                            and r.get("policy_id") == sw["policy_id"])
+        sw["agents_not_switched"] = sorted(set(reports) - set(fetched)
+                                           - set(sw["agents_started_on_it"]))
         sw["slowest_fetch_s"] = max((e["fetch_s"] for e in fetched.values()), default=None)
     summary.update(
         coordination=mode,

@@ -42,6 +42,8 @@ def test_an_agent_restarted_after_a_swap_rejoins_under_the_new_policy(pend) -> N
     assert s["steps"] == PENDULUM_STEPS, s.get("stop_reason")
     [sw] = s["policy_switches"]
     assert sw["step"] == 200 and s["policy_id"] == new.policy_id and s["mixed_steps"] == 0
+    assert sw["agents_switched"] == 1 and sw["agents_started_on_it"] == ["agent_1"]
+    assert sw["agents_not_switched"] == []
     # agent_1 decides moving bits of this policy (so its loss is no idle agent's)
     assert set(s["active_dimensions"]) & set(s["groups"]["agent_1"])
     assert s["deaths"] == {"agent_1": 1} and s["rejoins"] == {"agent_1": 1}
