@@ -37,6 +37,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import envs
 from agents import certs, deciders, keys, secure, session, wire
 from agents.options import (  # noqa: F401 (Fault, parse_fault: the launcher's public names)
     FAULT_KINDS,
@@ -57,6 +58,7 @@ from agents.plant import (
     progress_line,
     replicas_for,
     report_summary,
+    swap_lead_steps,
 )
 from agents.process import REPORT_PREFIX
 from envs.swarm import parallel_env
@@ -575,7 +577,11 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
         fetched = {a: e for a, r in reports.items() for e in r.get("swaps", [])
                    if e.get("policy_id") == sw["policy_id"] and "fetch_s" in e}
         sw["agents_switched"] = len(fetched)
-        sw["agents_not_switched"] = sorted(set(reports) - set(fetched))
+        # an incarnation started after the swap (a restart) fetched the new policy at its start
+        sw["agents_started_on_it"] = sorted(a for a, r in reports.items() if a not in fetched
+                                            and r.get("policy_id") == sw["policy_id"])
+        sw["agents_not_switched"] = sorted(set(reports) - set(fetched)
+                                           - set(sw["agents_started_on_it"]))
         sw["slowest_fetch_s"] = max((e["fetch_s"] for e in fetched.values()), default=None)
     summary.update(
         options=opts.as_dict(),
@@ -596,6 +602,28 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
         interrupted=interrupted,
     )
     return summary
+
+
+def check_swap_at(swap_at: int | None, n_steps: int, lead: int) -> None:
+    """``--swap-at`` leaves the swap its announcement lead (``lead`` steps,
+    :attr:`Plant.swap_lead`) and takes effect before the run's last step (:class:`OptionError`)."""
+    if swap_at is not None and not lead < int(swap_at) < n_steps:
+        raise OptionError(f"--swap-at {swap_at} is outside {lead + 1}..{n_steps - 1}: a swap is "
+                          f"announced {lead} steps ahead and must take effect before the run "
+                          f"ends at step {n_steps}: pick a step in that range (or raise --steps)")
+
+
+def check_steps(opts: RunOptions) -> None:
+    """The fault steps and ``--swap-at`` against the domain's run (its test length when
+    ``--steps`` is not given, its control period for the swap's lead), before anything starts
+    or trains (:class:`OptionError`)."""
+    dom = envs.domain(opts.domain, **dict(opts.domain_params))
+    n_steps = opts.steps_of(dom.test_max_steps)
+    for f in opts.faults:
+        if f.at_step and not f.step < n_steps:
+            raise OptionError(f"--fault {f} is at step {f.step}, but the run has {n_steps} "
+                              f"steps (0..{n_steps - 1}): move it or raise --steps")
+    check_swap_at(opts.swap_at, n_steps, swap_lead_steps(dom.dt))
 
 
 def check_fault_targets(faults: list[Fault], cmds: dict, router_cmds: dict) -> None:
@@ -626,8 +654,7 @@ def _chain_hooks(plant: Plant, opts: RunOptions, n_steps: int, swap_to, plan: Fa
     announce_at = swap_step = None
     if swap_to is not None:
         swap_step = int(opts.swap_at)  # type: ignore[arg-type]
-        if not 0 < swap_step < n_steps:
-            raise OptionError(f"--swap-at {swap_step} is outside the run's 1..{n_steps - 1}")
+        check_swap_at(swap_step, n_steps, plant.swap_lead)
         announce_at = max(1, swap_step - plant.swap_lead)
     if swap_to is None and not plan.pending and user is None:
         return None
@@ -707,6 +734,10 @@ def preflight(opts: RunOptions) -> None:
     starts: the output paths, the Zenoh configuration as the plant would read it, the policy
     files' existence (:class:`OptionError` / :class:`session.ConfigError`)."""
     opts.check_outputs()
+    try:
+        check_steps(opts)
+    except (KeyError, TypeError) as exc:  # an unknown domain or parameter: said once, here
+        raise OptionError(f"{opts.domain} {dict(opts.domain_params)}: {exc}") from None
     if not opts.routers:
         session.make_config("plant", opts.zenoh_config, list(opts.listen) or None,
                             list(opts.connect) or None,

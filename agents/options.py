@@ -675,7 +675,7 @@ def check_writable(path: str | Path, option: str) -> None:
     if not parent.is_dir():
         raise OptionError(f"{option} {path}: the directory {parent} does not exist; create it "
                           "or write elsewhere")
-    if not os.access(parent, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
         raise OptionError(f"{option} {path}: not writable here; write elsewhere")
 
 

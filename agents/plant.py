@@ -322,6 +322,15 @@ class Plant:
             raise PlantError(f"--gather {gather!r} is unknown: use one of {', '.join(GATHER)}")
         self.gather_first = gather == "first"
         self.gather_mode = gather
+        # what --gather first must cover before it steps: a copy of every dimension; with an
+        # ensemble a copy of every (dimension, member) -- only then is the soft vote the
+        # ensemble's decision (every member votes), so the hedge waits for every live agent
+        if self.policy_kind == "h-ensemble":
+            self._cover = {a: tuple(zip(g, self.copies[a], strict=True))
+                           for a, g in self.groups.items()}
+        else:
+            self._cover = {a: tuple(g) for a, g in self.groups.items()}
+        self._cover_all = frozenset(x for c in self._cover.values() for x in c)
         if fallback not in FALLBACKS:
             raise PlantError(f"--fallback {fallback!r} is unknown: use one of "
                              f"{', '.join(FALLBACKS)}")
@@ -381,6 +390,8 @@ class Plant:
         self.alive: dict[str, bool] = dict.fromkeys(self.agents, False)
         self.deaths: Counter[str] = Counter()
         self.joins: Counter[str] = Counter()
+        self.rejoined: Counter[str] = Counter()  # rejoins whose agent then answered a step
+        self._rejoining: set[str] = set()  # back by liveliness, no bits accepted yet
         self.drops = wire.DropCounter(log)
         self.unexpected_keys: Counter[str] = Counter()
         self.foreign_state = 0
@@ -454,7 +465,10 @@ class Plant:
 
     # ------------------------------------------------------------------ threads
     def _serve_policy(self) -> None:
-        """Answer ``hswarm/<swarm>/policy?chunk=i[;policy_id=...]`` with chunk ``i``."""
+        """Answer ``hswarm/<swarm>/policy?chunk=i[;policy_id=...]`` with chunk ``i``: of the
+        policy asked for, of the running one when none is named, and of the running one too when
+        the id asked for was replaced by a live swap (the chunks carry their own id: an agent
+        started with the replaced ``--policy-id``, e.g. restarted, learns the current one)."""
         key = wire.policy_key(self.swarm)
         while True:
             try:
@@ -468,6 +482,8 @@ class Plant:
                 i = int(raw) if raw.isdigit() else -1
                 served = self._served  # one read: the main thread replaces the dict whole
                 chunks = served.get(want) if want else served.get(self.policy_id)
+                if chunks is None and want in self._replaced:  # the swap's successor
+                    chunks = served.get(self.policy_id)
                 if chunks is None:
                     q.reply_err(
                         f"this plant serves policy {self.policy_id}, not {want}".encode()
@@ -577,11 +593,14 @@ class Plant:
                 self.alive[agent] = True
                 self.joins[agent] += 1
                 ev = "join" if self.joins[agent] == 1 else "rejoin"
+                if ev == "rejoin":  # counted in rejoins once it answers (gather)
+                    self._rejoining.add(agent)
                 self.events.append({"t": t, "step": self.steps, "agent": agent, "event": ev})
                 log.info("%s %s at step %d", agent, ev, self.steps)
         else:
             if self.alive[agent]:
                 self.alive[agent] = False
+                self._rejoining.discard(agent)
                 self.deaths[agent] += 1
                 self.events.append({"t": t, "step": self.steps, "agent": agent, "event": "death"})
                 log.warning("%s died at step %d (liveliness token gone)", agent, self.steps)
@@ -714,7 +733,7 @@ class Plant:
         self._arm_q.put((k, due))
         self.states_sent += 1
         hit_deadline = False
-        uncovered = set(range(len(self._last_bits))) if self.gather_first else None
+        uncovered = set(self._cover_all) if self.gather_first else None
         counted = 0
         while waiting:
             if self._hot_sample(self._hot.recv(), k, got, waiting):
@@ -722,7 +741,7 @@ class Plant:
                 break
             if uncovered is not None and len(got) > counted:  # --gather first: stop once
                 for a in list(got)[counted:]:  # every dimension has a copy
-                    uncovered.difference_update(self.groups[a])
+                    uncovered.difference_update(self._cover[a])
                 counted = len(got)
                 if not uncovered:
                     break
@@ -736,6 +755,9 @@ class Plant:
             self._hot_sample(extra, k, got, waiting)
         if len(got) > 1 and len({b.policy_id for b in got.values()}) > 1:
             self.mixed_steps += 1  # never, by construction: checked, not assumed
+        for a in self._rejoining.intersection(got):  # back, and its bits were accepted
+            self._rejoining.discard(a)
+            self.rejoined[a] += 1
         covered_early = uncovered is not None and not uncovered and not hit_deadline
         for a in self.agents:
             if a not in got:
@@ -809,7 +831,7 @@ class Plant:
     def swap_lead(self) -> int:
         """Steps between a swap's announcement and its activation by default: one second of
         control periods, at least 50 steps (time for every agent to fetch and verify)."""
-        return max(50, int(round(1.0 / float(self.domain.dt))))
+        return swap_lead_steps(self.domain.dt)
 
     def swap(self, policy, at_step: int | None = None, lead_steps: int | None = None) -> int:
         """Announce ``policy`` to replace the running one from step ``at_step`` on (default:
@@ -1072,7 +1094,11 @@ class Plant:
             "bit_changes": self._changes.tolist(),
             "steps_with_held_dimensions": self.steps_uncovered,
             "deaths": dict(self.deaths),
-            "rejoins": {a: c - 1 for a, c in self.joins.items() if c > 1},
+            # a rejoin counts once the agent's bits were accepted again; not_back: agents that
+            # died and were, at the end, gone or back without an accepted answer
+            "rejoins": dict(self.rejoined),
+            "not_back": sorted(a for a in self.deaths
+                               if not self.alive[a] or a in self._rejoining),
             "events": self.events,
             "policy_id": self.policy_id,
             "policy_kind": self.policy_kind,
@@ -1084,6 +1110,8 @@ class Plant:
             "old_policy_bits": self.old_policy_bits,
             "recorded": None if self._rec is None else len(self._rec["a"]),
             "mixed_steps": self.mixed_steps,
+            # outputs that could not be written after the run (--record, --json): exit status 4
+            "output_errors": [],
             # redundant planes (--plane): receipts per plane, second copies discarded, and
             # each plane losing / regaining its tokens (None: one session)
             "bus": bus_report(self.z),
@@ -1110,18 +1138,25 @@ class Plant:
 #: Exit status of ``hswarm run``/``hswarm plant`` when the controlled system did not stay up
 #: (the episode terminated: the bicycle or pendulum fell, the double integrator left its box).
 EXIT_FELL = 3
-#: Exit status of a run that stayed up but could not write an output after it (the summary
-#: was printed first).
+#: Exit status when the run finished but an output (``--json``, ``--record``) could not be
+#: written: the summary was printed, stderr names the file and the cause.  It wins over
+#: :data:`EXIT_FELL` (stderr says that too): a script must not read a file that is not there.
 EXIT_OUTPUT = 4
 
 
 def exit_status(summary: dict) -> int:
     """0 if the system stayed up for the whole run and every output was written,
-    :data:`EXIT_FELL` if it terminated, else :data:`EXIT_OUTPUT` if an output (``--json``,
-    ``--record``) could not be written after the run."""
-    if summary.get("terminated"):
-        return EXIT_FELL
-    return EXIT_OUTPUT if summary.get("output_errors") else 0
+    :data:`EXIT_OUTPUT` if an output could not be written (``output_errors``), else
+    :data:`EXIT_FELL` if it terminated."""
+    if summary.get("output_errors"):
+        return EXIT_OUTPUT
+    return EXIT_FELL if summary.get("terminated") else 0
+
+
+def swap_lead_steps(dt: float) -> int:
+    """A live swap's announcement lead (:attr:`Plant.swap_lead`) for a control period ``dt``
+    (s): one second of control periods, at least 50 steps."""
+    return max(50, int(round(1.0 / float(dt))))
 
 
 def verdict(summary: dict) -> str | None:
@@ -1129,7 +1164,7 @@ def verdict(summary: dict) -> str | None:
     if summary.get("terminated"):
         why = f" ({summary['stop_reason']})" if summary.get("stop_reason") else ""
         return (f"the {summary['domain']} did not stay up: the episode terminated at step "
-                f"{summary['steps']}{why} (exit status {EXIT_FELL})")
+                f"{summary['steps']}{why} (exit status {exit_status(summary)})")
     return None
 
 
@@ -1208,7 +1243,9 @@ def summary_table(s: dict) -> str:
         ("agreement", f"{s['agreement']:.4f}" + (
             "" if s.get("agreement_after_faults") is None
             else f"  (after the first fault {s['agreement_after_faults']:.4f})")),
-        ("deaths / rejoins", f"{s['deaths'] or 0} / {s['rejoins'] or 0}"),
+        ("deaths / rejoins", f"{s['deaths'] or 0} / {s['rejoins'] or 0}" + (
+            f"  NOT BACK: {', '.join(s['not_back'])} (no accepted bits since the death)"
+            if s.get("not_back") else "")),
         *([("policy swaps", "; ".join(
             f"{w['policy_id'][:12]} from step {w['step']}"
             + (f" ({w['agents_switched']} agents switched, slowest fetch "
@@ -1276,21 +1313,20 @@ def main(args: argparse.Namespace | PlantOptions) -> int:
 
 
 def report_summary(summary: dict, json_path: str | None, label: str) -> int:
-    """Print the summary table (and write ``json_path``), say on stderr if the system did not
-    stay up or an output could not be written, and return the exit status
-    (:func:`exit_status`): a write that fails after the run never loses the summary."""
+    """Print the summary table (and write ``json_path``), say on stderr if an output could not
+    be written (``output_errors``: after the table) or the system did not stay up, and return
+    the exit status (:func:`exit_status`)."""
     print(summary_table(summary), flush=True)
-    errors = list(summary.get("output_errors") or [])
     if json_path:
         try:
             Path(json_path).write_text(json.dumps(summary, indent=2) + "\n")
             print(f"wrote {json_path}", flush=True)
-        except OSError as exc:
-            errors.append(f"--json {json_path}: {exc.strerror or exc}")
-            summary["output_errors"] = errors
+        except OSError as exc:  # after the run (e.g. the directory was removed meanwhile)
+            summary["output_errors"] = [*summary.get("output_errors", []), (
+                f"--json {json_path}: could not write the summary "
+                f"({exc.strerror or exc}); it is printed above")]
+    for err in summary.get("output_errors", []):
+        print(f"{label}: {err} (exit status {EXIT_OUTPUT})", file=sys.stderr)
     if (why := verdict(summary)) is not None:
         print(f"{label}: {why}", file=sys.stderr)
-    for e in errors:
-        print(f"{label}: an output could not be written: {e} (exit status {EXIT_OUTPUT} unless "
-              "the run also fell)", file=sys.stderr)
     return exit_status(summary)
