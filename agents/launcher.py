@@ -460,6 +460,7 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
     mode = opts.coordination
     deciders.check_policy(policy, mode)
     opts.check_outputs()
+    check_steps(opts)
     if swap_to is None and opts.swap_policy is not None:
         swap_to = load_policy(opts.swap_policy)
     if swap_to is not None:
@@ -640,8 +641,8 @@ def _save_record(plant: Plant, path: str, say, errors: list[str]) -> None:
     try:
         saved = rec.save(path)
     except OSError as exc:
-        errors.append(f"--record {path}: {exc.strerror or exc} ({len(rec)} transitions not "
-                      "saved)")
+        errors.append(f"--record {path}: could not write the {len(rec)} transitions "
+                      f"({exc.strerror or exc})")
         return
     if say is not None:
         say(f"recorded {len(rec)} transitions to {saved}")

@@ -466,6 +466,8 @@ class SwarmOptions(Options):
         for item in self.domain_params:
             if not (isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)):
                 raise OptionError(f"--set {item!r}: give KEY=VALUE, e.g. n=8")
+            if isinstance(item[1], float) and not math.isfinite(item[1]):
+                raise OptionError(f"--set {item[0]}={item[1]}: a parameter must be finite")
 
     @property
     def group_spec(self):
@@ -599,18 +601,13 @@ class RunOptions(SwarmOptions, ZenohOptions):
             if re.fullmatch(r"router\d+", f.agent) and int(f.agent[6:]) >= self.n_routers:
                 raise OptionError(f"--fault {f} with --routers {self.routers}: this run starts "
                                   f"no {f.agent}")
-            if f.at_step and self.steps is not None and f.step >= self.steps:
-                raise OptionError(f"--fault {f} with --steps {self.steps}: the run ends before "
-                                  f"step {f.step}")
         if (self.swap_policy is None) != (self.swap_at is None):
             raise OptionError("--swap-policy FILE and --swap-at STEP go together")
         if self.swap_policy is not None and mode == "sequential":
             raise OptionError("--swap-policy with --coordination sequential: a live swap is "
                               "for H policies (--coordination h or central)")
-        if self.swap_at is not None and (self.swap_at < 1 or (
-                self.steps is not None and self.swap_at >= self.steps)):
-            raise OptionError(f"--swap-at {self.swap_at} is outside the run's 1.."
-                              f"{'STEPS-1' if self.steps is None else self.steps - 1}")
+        if self.swap_at is not None and self.swap_at < 1:
+            raise OptionError(f"--swap-at {self.swap_at}: give a step of the run (>= 1)")
         _one_of(self.security, ("secret", "acl", "mtls"), "--security")
         if self.security != "secret":
             if mode != "h":

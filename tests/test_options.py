@@ -161,14 +161,12 @@ def test_the_launchers_child_argv_reads_back_as_the_options_it_built(tmp_path) -
     ({"ensemble": 3, "policy": ("a.npz",)}, ["--ensemble", "--policy"]),
     ({"swap_policy": "p.npz"}, ["--swap-policy", "--swap-at"]),
     ({"swap_at": 10}, ["--swap-policy", "--swap-at"]),
-    ({"swap_policy": "p.npz", "swap_at": 300, "steps": 300}, ["--swap-at 300"]),
     ({"coordination": "sequential", "swap_policy": "p", "swap_at": 5},
      ["--swap-policy", "--coordination sequential"]),
     ({"routers": 2, "connect": ("tcp/127.0.0.1:1",)}, ["--routers", "--connect"]),
     ({"plane": ("tcp/127.0.0.1:1",)}, ["--plane given once"]),
     ({"fault": ("drop:router0:0.1",), "routers": 2}, ["--fault drop:router0", "router"]),
     ({"fault": ("kill:router1@5",), "routers": 1}, ["--fault kill:router1@5", "--routers 1"]),
-    ({"fault": ("kill:agent_0@500",), "steps": 300}, ["--fault kill:agent_0@500", "--steps 300"]),
     ({"fault": ("explode:agent_0",)}, ["--fault 'explode:agent_0' is invalid"]),
     ({"gather": "sometimes"}, ["--gather"]),
     ({"deadline_ms": 0.0}, ["--deadline-ms"]),
@@ -181,6 +179,18 @@ def test_combinations_the_runtime_cannot_honour_are_refused_naming_both(kw, word
     assert "\n" not in msg
     for w in words:
         assert w in msg, msg
+
+
+@pytest.mark.parametrize(("kw", "words"), [
+    ({"swap_policy": "p.npz", "swap_at": 300, "steps": 300}, ["--swap-at 300 is outside 51..299"]),
+    ({"swap_policy": "p.npz", "swap_at": 5}, ["--swap-at 5 is outside 51..2999", "announced 50"]),
+    ({"fault": ("kill:agent_0@500",), "steps": 300}, ["--fault kill:agent_0@500", "300 steps"]),
+])
+def test_steps_are_checked_against_the_domains_run(kw, words) -> None:
+    with pytest.raises(OptionError) as exc:
+        launcher.check_steps(RunOptions(domain="pendulum", **kw))
+    for w in words:
+        assert w in str(exc.value), str(exc.value)
 
 
 @pytest.mark.parametrize(("kw", "words"), [
