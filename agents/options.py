@@ -608,6 +608,14 @@ class RunOptions(SwarmOptions, ZenohOptions):
                               "for H policies (--coordination h or central)")
         if self.swap_at is not None and self.swap_at < 1:
             raise OptionError(f"--swap-at {self.swap_at}: give a step of the run (>= 1)")
+        if ((self.plane or self.connect) and not (self.zenoh_config or self.own_auth)
+                and self.auth != "off" and not self.no_auth and self.security == "secret"):
+            which = "--plane" if self.plane else "--connect"
+            raise OptionError(f"{which} {(self.plane or self.connect)[0]} without credentials: "
+                              "the run would be unauthenticated on someone else's bus; give the "
+                              "routers' credentials (--cfg 'transport/auth/usrpwd/user:\"{who}\"' "
+                              "and its password, or --zenoh-config FILE), use --routers N (our "
+                              "own, with a per-run secret), or say --no-auth")
         _one_of(self.security, ("secret", "acl", "mtls"), "--security")
         if self.security != "secret":
             if mode != "h":
