@@ -46,13 +46,19 @@ from pathlib import Path
 from agents import certs, secure, wire
 from agents.launcher import (
     CHILD_ENV,
-    agent_command,
+    agent_argv,
     count_agent_to_agent,
     freeze,
     read_reports,
     stop_agents,
 )
-from agents.options import domain_param
+from agents.options import (
+    AgentOptions,
+    ClusterOptions,
+    PlantOptions,
+    add_arguments,
+    check_writable,
+)
 from hswarm.artifact import load_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -439,21 +445,23 @@ class PlantWatch:
                     self.marks[int(m.group(1))] = time.monotonic()
 
 
-def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 3000,
-        swarm: str = "demo", realtime: bool = False, deadline_ms: float = 50.0,
-        replicas: int = 1, faults: list[tuple[int, object]] | None = None,
-        wait_timeout: float = 120.0, workdir: Path | None = None,
+def run(cluster: Cluster, policy_file: str, opts: ClusterOptions | None = None, *,
+        faults: list[tuple[int, object]] | None = None, workdir: Path | None = None,
         plant_args: list[str] | None = None, observe: bool = False, plant_nice: int = 0,
         client_cfg: list[str] | None = None, router_cfg: list[str] | None = None,
         link_routers: bool = True, dirs: dict[str, Path] | None = None,
-        start_routers: bool = True, planes: bool | None = None, domain: str = "bicycle",
-        domain_params: dict | None = None, say=None) -> dict:
+        start_routers: bool = True, planes: bool | None = None, say=None, **given) -> dict:
     """Run a swarm across ``cluster`` (which must be up): routers, plant, agents round-robin
     over the agent hosts, all over mutual TLS; return the plant's summary with the fields
     ``hswarm run`` adds (agent reports, ``agent_to_agent_messages`` ...) and the cluster's
-    (``cluster``, ``fault_log``).  ``faults``: ``(step, callable(cluster))`` pairs, run when the
-    realtime plant reaches ``step`` (placed by the clock from its progress lines; steps below
-    500 are not possible; without ``realtime`` the same clock places them: step S is
+    (``cluster``, ``fault_log``).  ``opts``: the run's :class:`ClusterOptions` (the plant's
+    share becomes ``hswarm plant``'s argv by :meth:`PlantOptions.to_argv`, the agents' by
+    :meth:`AgentOptions.to_argv`, so gather, fallback, seed and explore reach the processes
+    that honour them); ``given``: instead, its fields as keywords (``agents``, ``steps``,
+    ``swarm``, ``realtime``, ``deadline_ms``, ``replicas``, ``wait_timeout``, ``domain``,
+    ``domain_params`` as a dict ...).  ``faults``: ``(step, callable(cluster))`` pairs, run when
+    the realtime plant reaches ``step`` (placed by the clock from its progress lines; steps
+    below 500 are not possible; without ``realtime`` the same clock places them: step S is
     (S - 500) x 10 ms after the plant reported step 500).  ``observe``: a liveliness observer
     beside the plant records every token change (``liveliness_log``: [t, PUT|DELETE, agent],
     ``CLOCK_MONOTONIC`` like ``fault_log``'s ``t``).  Every process is stopped before it
@@ -463,8 +471,15 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
     ``planes`` (default: with two routers): every process holds a session to each router
     (``--plane``, :mod:`agents.bus`) and the routers are not linked -- two independent planes,
     so losing a router changes only counters; ``planes=False``: the clients' Zenoh failover
-    between two linked routers (one session at a time).  ``domain``/``domain_params``: the
-    plant's env (``hswarm plant DOMAIN --set K=V``), as the policy was trained."""
+    between two linked routers (one session at a time)."""
+    if opts is None:
+        if "domain_params" in given:
+            given["domain_params"] = tuple(dict(given["domain_params"] or {}).items())
+        opts = ClusterOptions(action="run", routers=len(cluster.routers), **given)
+    elif given:
+        raise TypeError(f"give the swarm's options in opts, not also as {sorted(given)}")
+    agents, steps, swarm = int(opts.agents or 16), opts.steps_of(3000), opts.swarm
+    realtime, wait_timeout, replicas = opts.realtime, opts.wait_timeout, opts.replicas
     say = say or (lambda s: None)
     policy = load_policy(policy_file)
     groups = split_groups(policy.d, agents)
@@ -512,13 +527,14 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
                           [sys.executable, "-c", OBSERVER, str(CLIENT_CONFIG),
                            str(work / "liveliness.log"), swarm, *router_endpoints(nr)],
                           dirs["plant"], work / "observer.log")
-        sets = [a for k, v in (domain_params or {}).items() for a in ("--set", f"{k}={v}")]
-        pargv = [*hswarm, "plant", domain, *sets, "--policy", str(Path(policy_file).resolve()),
-                 "--swarm", swarm, "--groups", ";".join(wire.format_dims(g) for g in groups),
-                 "--steps", str(steps), "--deadline-ms", str(deadline_ms),
-                 "--wait-timeout", str(wait_timeout), "--json", str(pj),
-                 "--replicas", str(replicas), *(["--realtime"] if realtime else []),
-                 *(plant_args or []), *zargs]
+        popts = PlantOptions(
+            domain=opts.domain, policy=str(Path(policy_file).resolve()), swarm=swarm,
+            groups=";".join(wire.format_dims(g) for g in groups), steps=steps,
+            deadline_ms=opts.deadline_ms, gather=opts.gather, replicas=opts.replicas,
+            realtime=realtime, fallback=opts.fallback, seed=opts.seed,
+            domain_params=opts.domain_params, wait_timeout=wait_timeout, json=str(pj),
+            restart=opts.restart)
+        pargv = [*hswarm, "plant", *popts.to_argv(), *(plant_args or []), *zargs]
         e = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
                  PYTHONUNBUFFERED="1")
         nice = ["nice", "-n", str(plant_nice)] if plant_nice else []
@@ -537,8 +553,11 @@ def run(cluster: Cluster, policy_file: str, *, agents: int = 16, steps: int = 30
         for i, a in enumerate(names):
             host = cluster.hosts[i % len(cluster.hosts)]
             placement[a] = host
-            argv = agent_command(swarm, a, held[a], zargs, policy.policy_id,
-                                 str(work / f"{a}.json"))
+            argv = [*agent_argv(AgentOptions(
+                swarm=swarm, agent=a, dims=wire.format_dims(held[a]),
+                policy_id=policy.policy_id, report=str(work / f"{a}.json"),
+                exit_with_parent=True, explore=opts.explore,
+                seed=opts.seed if opts.explore else None)), *zargs]
             mine.add(tag + a)
             cluster.start(tag + a, host, argv, dirs[a], work / f"{a}.log")
         say(f"cluster {cluster.name}: {nr} router(s), plant, {agents} agents on "
@@ -706,45 +725,25 @@ def _drive(cluster: Cluster, plant: subprocess.Popen, watch: PlantWatch, faults,
 
 # ====================================================================== CLI
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("action", choices=["up", "down", "status", "run", "faults", "scale"],
-                        help="up: build the namespaces and links; down: stop and remove them; "
-                        "status: what exists; run: build, run a swarm across it over mutual "
-                        "TLS, tear down")
-    parser.add_argument("--name", help="cluster name (namespace prefix; default random)")
-    parser.add_argument("--agent-hosts", type=int, default=4, help="agent host namespaces")
-    parser.add_argument("--routers", type=int, default=1,
-                        help="1 or 2 routers; with 2, every process holds a session to each "
-                        "(redundant planes, --plane) unless --failover")
-    parser.add_argument("--failover", action="store_true",
-                        help="run: with 2 routers, link them and let each client fail over "
-                        "between them (Zenoh's one session at a time) instead of planes")
-    parser.add_argument("--policy", help="run: the policy file the plant serves")
-    parser.add_argument("--agents", type=int, default=16, help="run: agents")
-    parser.add_argument("--steps", type=int, default=3000, help="run: steps")
-    parser.add_argument("--deadline-ms", type=float, default=50.0,
-                        help="run: how long the plant waits for a step's bits (hswarm plant)")
-    parser.add_argument("--realtime", action="store_true",
-                        help="run: keep the domain's clock (hswarm plant --realtime)")
-    parser.add_argument("--json", metavar="PATH", help="run: write the summary here")
-    parser.add_argument("--workdir", help="run: keep logs, certificates and reports here")
-    parser.add_argument("--scenario", action="append", choices=sorted(SCENARIOS),
-                        help="faults: the scenarios to run (repeatable; default all)")
-    parser.add_argument("--plant-nice", type=int, default=0,
-                        help="faults: run the plant at this nice value (e.g. -10)")
-    parser.add_argument("--counts", type=lambda t: [int(x) for x in t.split(",")],
-                        help="scale: agent counts, e.g. 1,2,4,8,16")
-    parser.add_argument("--domain", default="bicycle",
-                        help="run, scale: the plant's domain (the policy's; default bicycle)")
-    parser.add_argument("--set", dest="domain_params", action="append", type=domain_param,
-                        default=[], metavar="KEY=VALUE",
-                        help="run, scale: a domain parameter of the plant's env, e.g. n=4")
+    """``hswarm cluster``'s options: the fields of :class:`agents.options.ClusterOptions`."""
+    add_arguments(parser, ClusterOptions)
 
 
 def _interrupt(signum, frame):  # noqa: ARG001
     raise KeyboardInterrupt
 
 
-def main(args: argparse.Namespace) -> int:
+def main(args: argparse.Namespace | ClusterOptions) -> int:
+    try:
+        args = args if isinstance(args, ClusterOptions) else ClusterOptions.from_args(args)
+        unknown = sorted(set(args.scenario) - set(SCENARIOS))
+        if unknown:
+            raise ValueError(f"--scenario {', '.join(unknown)}: use {', '.join(sorted(SCENARIOS))}")
+        if args.json is not None:
+            check_writable(args.json, "--json")
+    except ValueError as exc:
+        print(f"hswarm cluster: {exc}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGTERM, _interrupt)  # so that every finally (teardown) runs
     try:
         if args.action == "status":
@@ -768,7 +767,7 @@ def main(args: argparse.Namespace) -> int:
             if not args.policy:
                 raise ClusterError("faults needs --policy FILE")
             ensure_nft()
-            rows = drills(args.policy, args.scenario or list(SCENARIOS), agents=args.agents,
+            rows = drills(args.policy, list(args.scenario) or list(SCENARIOS), agents=args.agents,
                           steps=args.steps, hosts=args.agent_hosts, realtime=args.realtime,
                           plant_nice=args.plant_nice,
                           out=Path(args.json) if args.json else None)
@@ -776,7 +775,7 @@ def main(args: argparse.Namespace) -> int:
         if args.action == "scale":
             if not args.policy:
                 raise ClusterError("scale needs --policy FILE")
-            rows = scaling(args.policy, args.counts or [1, 2, 4, 8, 16], steps=args.steps,
+            rows = scaling(args.policy, args.agent_counts, steps=args.steps,
                            hosts=args.agent_hosts, out=Path(args.json) if args.json else None,
                            domain=args.domain, domain_params=dict(args.domain_params))
             return 0 if rows else 1
@@ -791,10 +790,7 @@ def main(args: argparse.Namespace) -> int:
             raise ClusterError("run needs --policy FILE (deploy/cluster/demo trains one)")
         try:
             c.up()
-            s = run(c, args.policy, agents=args.agents, steps=args.steps,
-                    realtime=args.realtime, deadline_ms=args.deadline_ms,
-                    planes=False if args.failover else None, domain=args.domain,
-                    domain_params=dict(args.domain_params),
+            s = run(c, args.policy, args, planes=False if args.failover else None,
                     workdir=Path(args.workdir) if args.workdir else None,
                     say=lambda m: print(m, flush=True))
         finally:

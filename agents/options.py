@@ -802,6 +802,67 @@ class AgentOptions(ZenohOptions):
         return None if self.copies is None else [int(c) for c in self.copies.split(",")]
 
 
+@dataclass(frozen=True, kw_only=True)
+class ClusterOptions(SwarmOptions):
+    """``hswarm cluster up|down|status|run|faults|scale``: a virtual cluster of network
+    namespaces (one per router, the plant, each agent host), every process over mutual TLS."""
+
+    action: Literal["up", "down", "status", "run", "faults", "scale"] = opt(positional=True)
+    """up: build the namespaces and links; down: stop and remove them; status: what exists; run:
+    build, run a swarm across it over mutual TLS, tear down; faults: the fault drills; scale:
+    the scaling rows"""
+    name: str | None = None
+    """cluster name (namespace prefix; default random)"""
+    agent_hosts: int = 4
+    """agent host namespaces"""
+    routers: int = 1
+    """1 or 2 routers; with 2, every process holds a session to each (redundant planes,
+    --plane) unless --failover"""
+    failover: bool = False
+    """run: with 2 routers, link them and let each client fail over between them (Zenoh's one
+    session at a time) instead of planes"""
+    policy: str | None = opt(None, metavar="FILE")
+    """run, faults, scale: the policy file the plant serves"""
+    domain: str = "bicycle"
+    """run, scale: the plant's domain (the policy's)"""
+    explore: float = opt(0.0, metavar="EPS")
+    """run: each agent answers a state with random bits with probability EPS"""
+    workdir: str | None = None
+    """run: keep logs, certificates and reports here"""
+    scenario: tuple[str, ...] = ()
+    """faults: the scenarios to run (default all)"""
+    plant_nice: int = 0
+    """faults: run the plant at this nice value (e.g. -10)"""
+    counts: str | None = opt(None, metavar="N,N,...")
+    """scale: agent counts, e.g. 1,2,4,8,16"""
+    agents: int | None = opt(16, metavar="N")
+    """run: agents (contiguous groups of dimensions)"""
+    steps: int | None = 3000
+    """run: steps"""
+    wait_timeout: float = 120.0
+    """seconds to wait for the agents"""
+
+    def check(self) -> None:
+        super().check()
+        if self.routers not in (1, 2):
+            raise OptionError(f"--routers {self.routers}: a cluster has 1 or 2 routers")
+        if self.agent_hosts < 1:
+            raise OptionError(f"--agent-hosts {self.agent_hosts}: need at least 1")
+        _prob(self.explore, "--explore")
+        if self.failover and self.routers != 2:
+            raise OptionError("--failover with --routers 1: fail-over needs two routers")
+        if self.counts is not None:
+            try:
+                assert all(int(c) >= 1 for c in self.counts.split(","))
+            except (ValueError, AssertionError):
+                raise OptionError(f"--counts {self.counts!r}: give agent counts, e.g. "
+                                  "1,2,4,8,16") from None
+
+    @property
+    def agent_counts(self) -> list[int]:
+        return [int(c) for c in (self.counts or "1,2,4,8,16").split(",")]
+
+
 # ====================================================================== callbacks
 @dataclass
 class Hooks:

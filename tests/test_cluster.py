@@ -227,6 +227,26 @@ def test_swarm_across_the_cluster_over_mtls(tmp_path_factory, tmp_path) -> None:
     assert time.monotonic() - t0 < 150
 
 
+@needs_cluster
+@pytest.mark.timeout(180)
+def test_cluster_run_honours_the_options_it_accepts(tmp_path_factory, tmp_path) -> None:
+    """``hswarm cluster run`` takes the plant's and agents' options from the same dataclasses
+    as ``hswarm run``: --gather, --fallback, --replicas and --explore reach the processes."""
+    from agents.options import ClusterOptions
+
+    policy = bicycle_policy_file(tmp_path_factory)
+    opts = ClusterOptions(action="run", agents=4, steps=300, deadline_ms=1000, gather="first",
+                          fallback="zero", replicas=2, explore=0.2, seed=5, agent_hosts=2)
+    with cluster.Cluster(agent_hosts=2) as c:
+        s = cluster.run(c, str(policy), opts, workdir=tmp_path)
+    assert s["gather"] == "first" and s["fallback"] == "zero" and s["replicas"] == 2
+    assert s["not_waited_for"] > 0  # the hedged gather stepped without the slower copies
+    explored = [r.get("explored", 0) for r in s["agent_reports"].values()]
+    assert len(explored) == 4 and all(0 < e < 300 for e in explored), explored
+    with pytest.raises(TypeError, match="not also"):
+        cluster.run(None, str(policy), opts, agents=3)  # type: ignore[arg-type]
+
+
 def test_certificates_carry_the_identity(tmp_path) -> None:
     paths = certs.make_all(tmp_path, ["plant", "agent_3"], {"router0": ["10.213.0.1"]})
     assert certs.common_name(paths["agent_3"][1]) == "agent_3"

@@ -21,6 +21,7 @@ from hypothesis import strategies as st
 from agents import launcher, wire
 from agents.options import (
     AgentOptions,
+    ClusterOptions,
     OptionError,
     PlantOptions,
     RunOptions,
@@ -56,6 +57,8 @@ BY_NAME = {
     "every": st.integers(1, 10**4), "seed": st.integers(-2**40, 2**40),
     "train_seed": st.integers(-2**40, 2**40), "episodes": st.integers(1, 10**4),
     "fault": st.lists(FAULTS, max_size=3).map(tuple),
+    "counts": st.lists(st.integers(1, 32), min_size=1, max_size=4).map(
+        lambda xs: ",".join(map(str, xs))), "agent_hosts": st.integers(1, 8),
     "cfg": st.lists(st.tuples(st.sampled_from(["mode", "transport/auth/usrpwd/user"]), TEXT)
                     .map(":".join), max_size=2).map(tuple),
     "domain_params": st.lists(st.tuples(st.from_regex(r"[A-Za-z_][a-z0-9_]{0,5}",
@@ -100,7 +103,7 @@ def options_of(cls: type):
     return build()
 
 
-ROLES = [AgentOptions, PlantOptions, RunOptions, TrainOptions, ZenohOptions]
+ROLES = [AgentOptions, PlantOptions, RunOptions, TrainOptions, ZenohOptions, ClusterOptions]
 
 
 @pytest.mark.parametrize("cls", ROLES, ids=lambda c: c.__name__)
