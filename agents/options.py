@@ -175,6 +175,20 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, *,
                                                                   if many else ""))
 
 
+def _is_a(x: Any, tp: Any) -> bool:
+    """Whether ``x`` is a value of the field type ``tp`` (a float field takes an int; a bool
+    is no int)."""
+    if typing.get_origin(tp) is Literal:
+        return x in typing.get_args(tp)
+    if tp is float:
+        return isinstance(x, int | float) and not isinstance(x, bool)
+    if tp is int:
+        return isinstance(x, int) and not isinstance(x, bool)
+    if tp in (str, bool):
+        return isinstance(x, tp)
+    return True  # structured items (--set pairs) are checked by their role
+
+
 class Options:
     """Behaviour shared by the option dataclasses: check, argv, parse, replace, echo."""
 
@@ -182,7 +196,22 @@ class Options:
         self.check()
 
     def check(self) -> None:
-        """Refuse what the runtime cannot honour (:class:`OptionError`); subclasses extend."""
+        """Refuse what the runtime cannot honour (:class:`OptionError`); subclasses extend.
+        Here: every value has its field's type (a programmatic caller gets the same refusal
+        as the command line)."""
+        hints = typing.get_type_hints(type(self))
+        for s in specs(type(self)):
+            tp, optional, many = _base(hints[s.name])
+            v = getattr(self, s.name)
+            items = v if many else (v,)
+            if many and not isinstance(v, tuple):
+                raise OptionError(f"{s.flags[-1]} {v!r}: give a tuple of values")
+            for x in items:
+                if x is None and (optional or many):
+                    continue
+                if not _is_a(x, tp):
+                    raise OptionError(f"{s.flags[-1] if s.kind != 'positional' else s.name} "
+                                      f"{x!r}: need {getattr(tp, '__name__', tp)}")
 
     @classmethod
     def parser(cls, prog: str | None = None) -> argparse.ArgumentParser:

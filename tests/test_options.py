@@ -38,8 +38,9 @@ TEXT = st.text(alphabet=string.ascii_letters + string.digits + "_-./:= '\"", min
 DIMS = st.lists(st.integers(0, 40), min_size=1, max_size=6, unique=True).map(
     lambda xs: wire.format_dims(sorted(xs)))
 GROUPS = st.lists(DIMS, min_size=1, max_size=4).map(";".join)
-PARAM_VALUE = st.one_of(st.integers(-10**6, 10**6), st.floats(allow_nan=False), st.booleans(),
-                        st.none(), TEXT, st.text(max_size=6))
+FINITE = st.floats(allow_nan=False, allow_infinity=False)
+PARAM_VALUE = st.one_of(st.integers(-10**6, 10**6), FINITE, st.booleans(), st.none(), TEXT,
+                        st.text(max_size=6))
 FAULTS = st.sampled_from(["kill:agent_0@100", "restart:agent_1@350", "freeze:agent_2@10+250.5",
                           "drop:agent_3:0.25", "delay:agent_0:2.5", "flip:0.01",
                           "kill:router0@5"])
@@ -75,6 +76,10 @@ def _strategy(cls: type, name: str):
         return st.booleans()
     elif s.choices:
         one = st.sampled_from(s.choices)
+    elif s.parse is int:
+        one = st.integers(-2**31, 2**31)
+    elif s.parse is float:
+        one = st.floats(allow_nan=False, allow_infinity=False)
     elif s.kind == "many":
         return st.lists(TEXT, max_size=3).map(tuple)
     else:
@@ -178,6 +183,9 @@ def test_the_launchers_child_argv_reads_back_as_the_options_it_built(tmp_path) -
     ({"security": "mtls", "no_auth": True}, ["--security mtls", "--no-auth"]),
     ({"security": "acl", "connect": ("tcp/127.0.0.1:1",)}, ["--security acl", "--connect"]),
     ({"gather": "sometimes"}, ["--gather"]),
+    ({"domain_params": (("A", float("inf")),)}, ["--set A=inf", "finite"]),
+    ({"steps": "300"}, ["--steps '300'", "int"]),
+    ({"realtime": 1}, ["--realtime 1", "bool"]),
     ({"deadline_ms": 0.0}, ["--deadline-ms"]),
     ({"explore": 1.5}, ["--explore"]),
 ])
