@@ -32,6 +32,8 @@ BENCHES: dict[str, tuple[str, str]] = {
     "startup": ("hswarm.lab.bench_startup", "swarm start-up: failures and join time per Zenoh "
                 "setting"),
     "faults": ("hswarm.lab.bench_faults", "fault drills: stay-up fraction vs kills, drops, flips"),
+    "chaos": ("hswarm.lab.bench_chaos", "soak: random single faults, one at a time, on a realtime "
+              "bicycle with replicas and two planes"),
     "lp": ("hswarm.lab.lp_options", "LP solver paths (warm starts, presolve, constraint "
            "generation) on one training run"),
 }
