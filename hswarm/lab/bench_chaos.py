@@ -102,6 +102,10 @@ class ChaosOptions(Options):
     """where the results go: DIR/<date>-seed<S>-<M>min.json and .md"""
     swarm: str = "chaos"
     """swarm name"""
+    restart_nice: int = opt(19, metavar="N")
+    """a restarted agent or router starts at this niceness and gets --nice once healed, so that
+    its interpreter start-up and policy fetch (about a second of CPU) do not starve the running
+    swarm's realtime loop on 2 cores"""
     nice: int = opt(0, metavar="N")
     """run the soak's processes (the plant here; the agents and routers inherit it) at this
     niceness, e.g. -10 to give the realtime swarm priority over other jobs on a shared machine
@@ -137,7 +141,7 @@ class ChaosOptions(Options):
             raise OptionError(f"--freeze-ms {self.freeze_ms}: need >= 200")
         if not 0 < self.burst_p <= 1 or not self.burst_s > 0:
             raise OptionError("--burst-p needs (0, 1], --burst-s > 0")
-        if not -20 <= self.nice <= 19:
+        if not (-20 <= self.nice <= 19 and -20 <= self.restart_nice <= 19):
             raise OptionError(f"--nice {self.nice}: use -20..19")
         if not self.warmup_s >= 1:
             raise OptionError(f"--warmup-s {self.warmup_s}: need >= 1")
@@ -226,8 +230,10 @@ class Chaos:
     """``Hooks.on_step``: applies the bursts and swaps at their steps, watches every fault heal,
     records the per-step state and bits (for agreement per window), stops the soak on a fall."""
 
-    def __init__(self, faults: list[dict], policies: list, total: int, say):
+    def __init__(self, faults: list[dict], policies: list, total: int, say,
+                 nice: int = 0, restart_nice: int | None = None):
         self.faults, self.policies, self.total, self.say = faults, policies, total, say
+        self.nice, self.restart_nice = nice, restart_nice
         self.i = -1  # index of the current fault (the last one started)
         self.states: list[np.ndarray] = []
         self.bits: list[np.ndarray] = []
@@ -286,6 +292,8 @@ class Chaos:
                 f["rejoins_before"] = int(plant.rejoined[a])
                 f["deaths_before"] = int(plant.deaths[a])
             self.t_start = time.monotonic()
+            if f["kind"] in ("agent_kill", "router_kill"):
+                self._known = _children()  # the restart is the child not in this set
             if f["kind"] == "loss_burst":
                 self.burst_rng = np.random.default_rng(f["seed"])
                 f["lost_steps"] = 0
@@ -315,11 +323,27 @@ class Chaos:
                     os.kill(p.pid, signal.SIGSTOP)
                     self.stopped = p.pid
                     f["lost_steps"] += 1
+        if (f["kind"] in ("agent_kill", "router_kill") and k >= f["restart_step"]
+                and "restarted_pids" not in f):  # the launcher restarted it in this on_step
+            f["restarted_pids"] = self._renice_new(self.restart_nice)
         if not f["healed"] and "error" not in f and self._healed(plant, f, k):
             f.update(healed=True, healed_step=k,
                      heal_s=round(time.monotonic() - self.t_start, 3))
+            for pid in f.get("restarted_pids", ()):
+                _setnice(pid, self.nice)
             if self.say:
                 self.say(f"[{k}] fault {f['id']} healed after {f['heal_s']} s")
+
+    def _renice_new(self, nice: int | None) -> list[int]:
+        """The children of this process started since the last call (a restarted agent or
+        router), set to ``nice``."""
+        kids = _children()
+        new = sorted(kids - getattr(self, "_known", kids))
+        self._known = kids
+        if nice is not None:
+            for pid in new:
+                _setnice(pid, nice)
+        return new
 
     def _healed(self, plant, f: dict, k: int) -> bool:
         kind, a = f["kind"], f["target"]
@@ -379,6 +403,28 @@ class Chaos:
             if m.any():
                 same[m] = np.all(pol.select_batch(S[m]) == B[m], axis=1)
         return round(float(same.mean()), 6)
+
+
+def _children() -> set[int]:
+    """Pids of this process's children (from /proc)."""
+    me, out = os.getpid(), set()
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat", "rb") as fh:
+                    stat = fh.read()
+            except OSError:
+                continue
+            if int(stat[stat.rindex(b")") + 2 :].split()[1]) == me:
+                out.add(int(d))
+    return out
+
+
+def _setnice(pid: int, nice: int) -> None:
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 # ====================================================================== verdict and tables
@@ -503,7 +549,7 @@ def soak(o: ChaosOptions, say=None) -> dict:
         # one episode for the whole soak: the env truncates at the test length (30 000 steps
         # on the bicycle), and overrun periods step it too, so give it room
         domain_params=(("test_max_steps", 2 * total + 1000),))
-    chaos = Chaos(faults, policies, total, say)
+    chaos = Chaos(faults, policies, total, say, o.nice, o.restart_nice)
     load_before = [round(x, 2) for x in os.getloadavg()]
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     t0 = time.monotonic()
