@@ -102,10 +102,14 @@ class ChaosOptions(Options):
     """where the results go: DIR/<date>-seed<S>-<M>min.json and .md"""
     swarm: str = "chaos"
     """swarm name"""
-    restart_nice: int = opt(19, metavar="N")
+    waiting: bool = False
+    """do not keep the realtime clock: the plant waits up to 50 ms for a step's bits (the
+    faults' mechanics without the CPU deadline; the soak proper is realtime)"""
+    restart_nice: int | None = opt(None, metavar="N")
     """a restarted agent or router starts at this niceness and gets --nice once healed, so that
     its interpreter start-up and policy fetch (about a second of CPU) do not starve the running
-    swarm's realtime loop on 2 cores"""
+    swarm's realtime loop (the 10-minute soak used 19 with --nice -10; above the other jobs'
+    niceness the restart itself starves under load); default: --nice"""
     nice: int = opt(0, metavar="N")
     """run the soak's processes (the plant here; the agents and routers inherit it) at this
     niceness, e.g. -10 to give the realtime swarm priority over other jobs on a shared machine
@@ -141,7 +145,7 @@ class ChaosOptions(Options):
             raise OptionError(f"--freeze-ms {self.freeze_ms}: need >= 200")
         if not 0 < self.burst_p <= 1 or not self.burst_s > 0:
             raise OptionError("--burst-p needs (0, 1], --burst-s > 0")
-        if not (-20 <= self.nice <= 19 and -20 <= self.restart_nice <= 19):
+        if not (-20 <= self.nice <= 19 and -20 <= (self.restart_nice or 0) <= 19):
             raise OptionError(f"--nice {self.nice}: use -20..19")
         if not self.warmup_s >= 1:
             raise OptionError(f"--warmup-s {self.warmup_s}: need >= 1")
@@ -474,7 +478,8 @@ def table(out: dict) -> str:
         f"# hswarm bench chaos: seed {o['seed']}, {o['minutes']:g} min",
         "",
         f"`{out['command']}` — started {out['started']}, bicycle, {o['agents']} agents, "
-        f"replicas {o['replicas']}, {o['routers']} routers (planes), `--realtime` (dt 10 ms), "
+        f"replicas {o['replicas']}, {o['routers']} routers (planes), "
+        f"{'waiting (no clock)' if o['waiting'] else '`--realtime` (dt 10 ms)'}, "
         f"{out['load']['cores']} cores, niceness {out['load']['nice']}; load average before "
         f"{out['load']['before']}, after {out['load']['after']}.",
         "",
@@ -545,7 +550,7 @@ def soak(o: ChaosOptions, say=None) -> dict:
     specs = tuple(s for f in faults for s in f.get("specs", ()))
     run_opts = RunOptions(
         domain=DOMAIN, swarm=o.swarm, agents=o.agents, replicas=o.replicas, routers=o.routers,
-        realtime=True, steps=total, seed=o.seed, fault=specs, quiet=True, every=10**9,
+        realtime=not o.waiting, steps=total, seed=o.seed, fault=specs, quiet=True, every=10**9,
         # one episode for the whole soak: the env truncates at the test length (30 000 steps
         # on the bicycle), and overrun periods step it too, so give it room
         domain_params=(("test_max_steps", 2 * total + 1000),))
