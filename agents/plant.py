@@ -58,6 +58,7 @@ import zenoh
 from agents import keys, session, wire
 from agents.bus import bus_report
 from agents.options import PlantOptions, SwarmOptions, add_arguments, check_writable
+from agents.vote import MarginBounds, bounded_sum
 from envs.swarm import SwarmEnv, parallel_env
 from hswarm.artifact import PolicyError, load_policy, policy_from_bytes, policy_kind
 from hswarm.samples import Samples
@@ -372,6 +373,9 @@ class Plant:
         self.not_waited_for = 0  # (step, agent): live agents --gather first stepped without
         self.flip_p = 0.0  # --fault flip:P
         self.flipped_bits = 0
+        self.clipped_margins = 0  # copies' margins the bounded vote clipped (agents.vote)
+        self._bounds: MarginBounds | None = None  # of the active policy, built on first use
+        self._copy_col = {a: np.asarray(c, dtype=np.int64) for a, c in self.copies.items()}
         self._rng = np.random.default_rng(seed)
         self.steps_uncovered = 0  # steps with at least one dimension held
         self.fault_step: int | None = None  # agreement_after_faults counts from here
@@ -672,15 +676,31 @@ class Plant:
             got[agent] = b
             waiting.discard(agent)
 
+    def _vote_bounds(self) -> MarginBounds:
+        """The bounds of the bounded vote for the active policy (rebuilt after a swap)."""
+        if self._bounds is None or self._bounds.policy_id != self.policy_id:
+            self._bounds = MarginBounds(self.policy, self.groups, self.copies,
+                                        self.policy_kind == "h-ensemble")
+        return self._bounds
+
     def _flip(self, b: wire.Bits) -> None:
-        """``--fault flip:P``: flip each received decision with probability P before decoding
-        (the bit and the sign of its margin), counted in ``flipped_bits``."""
+        """``--fault flip:P``: flip each received decision with probability P before decoding,
+        counted in ``flipped_bits``.  The flipped copy's margin becomes a draw of ``|H_i1 −
+        H_i0|`` from the policy's training profile with the flipped bit's sign
+        (:meth:`agents.vote.MarginBounds.draw`): a wrong decision as confident as the policy's
+        own; a policy without a profile negates the real margin (the old model)."""
         flips = self._rng.random(len(b.dims)) < self.flip_p
         if flips.any():
+            bounds = self._vote_bounds()
+            margins = list(b.margins)
             for k in np.flatnonzero(flips).tolist():
                 b.bits ^= 1 << k
-            b.margins = tuple(-m if f else m for m, f in zip(b.margins, flips.tolist(),
-                                                             strict=True))
+                if bounds.quantiles is None:
+                    margins[k] = -margins[k]
+                else:
+                    margins[k] = bounds.draw(b.agent, k, self._rng) * (
+                        1.0 if (b.bits >> k) & 1 else -1.0)
+            b.margins = tuple(margins)
             self.flipped_bits += int(flips.sum())
 
     def _hot_sample(self, sample, step: int, got: dict, waiting: set) -> bool:
@@ -797,19 +817,23 @@ class Plant:
                         self._fallback_bits(s)).astype(np.uint8)
 
     def _decode(self, got: dict[str, wire.Bits], s: np.ndarray) -> np.ndarray:
-        """Soft decoding of the copies (§4.5's redundancy, on the margins): each dimension's bit
-        is the sign of the sum of the margins ``H_i1 − H_i0`` of the copies that arrived (a
-        single copy: its own bit, as ``bits == (margins > 0)``); a dimension without a copy
-        is decided by the fallback and counted.  A tie (copies whose margins cancel exactly,
-        e.g. two identical copies of which one was flipped) keeps the last decision
-        (``tied_bits``) instead of defaulting to 0."""
+        """Soft decoding of the copies (§4.5's redundancy, on the margins), bounded: each
+        dimension's bit is the sign of the sum of the copies' margins ``H_i1 − H_i0`` after
+        clipping each to its training scale and, for copies of one function, to the lower
+        median of the copies' ``|m|`` (:mod:`agents.vote`: no copy can buy the vote; counted
+        in ``clipped_margins``); a single copy decides its own bit (``bits == (margins >
+        0)``, checked on the wire).  A dimension without a copy is decided by the fallback and
+        counted.  A tie (copies whose margins cancel exactly, e.g. two identical copies of
+        which one was flipped) keeps the last decision (``tied_bits``) instead of 0."""
         d = len(self._last_bits)
-        total = np.zeros(d)
-        count = np.zeros(d, dtype=np.int64)
+        bounds = self._vote_bounds()
+        M = np.full((d, self.replicas), np.nan)  # (dimension, copy): the margins that arrived
         for a, b in got.items():
-            idx = self._dims[a]
-            total[idx] += b.margins
-            count[idx] += 1
+            m, n = bounds.clip(a, b.margins)
+            M[self._dims[a], self._copy_col[a]] = m
+            self.clipped_margins += n
+        total, count, n = bounded_sum(M, bounds.same_function)
+        self.clipped_margins += n
         have = count > 0
         held = d - int(have.sum())
         bits = (total > 0) if not held else np.where(have, total > 0, self._fallback_bits(s))
@@ -1080,6 +1104,10 @@ class Plant:
             "gather": self.gather_mode,
             "not_waited_for": self.not_waited_for,
             "flipped_bits": self.flipped_bits,
+            "clipped_margins": self.clipped_margins,
+            "margin_bounds": None if self.replicas == 1 else {
+                "source": self._vote_bounds().source,
+                "median_bound": self._vote_bounds().same_function},
             "held_bits": self.held_bits,
             "fallback": self.fallback,
             "degraded": self.fallback == "central" and self.held_bits > 0,
@@ -1235,6 +1263,11 @@ def summary_table(s: dict) -> str:
         *([("overrun periods", f"{s['overrun_periods']} control periods passed with the "
             "actuators held (a step overran its period under --realtime)")]
           if s["overrun_periods"] else []),
+        *([("bounded vote", f"{s['clipped_margins']} margins clipped; scale: "
+            f"{s['margin_bounds']['source']}"
+            + ("; copies also bounded by their median |margin|"
+               if s["margin_bounds"]["median_bound"] else ""))]
+          if s.get("margin_bounds") else []),
         ("late bits", s["late_bits"]),
         ("invalid messages", f"{s['invalid_messages']}  {s['dropped'] or ''}"),
         ("active dimensions", f"{len(s['active_dimensions'])} of {len(s['bit_changes'])} "

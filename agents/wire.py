@@ -9,7 +9,8 @@ Messages (every map carries ``v``, the schema version, and ``swarm``):
 * :class:`Bits` on ``hswarm/<swarm>/bits/<agent>`` (one agent -> plant):
   ``v, swarm, step, agent, dims: [int], bits: int, margins: [float], policy_id, t_ns``;
   bit ``k`` of ``bits`` (LSB = 0) is the decision for global dimension ``dims[k]``, and
-  ``margins[k] = H_k1(s) - H_k0(s)``.
+  ``margins[k] = H_k1(s) - H_k0(s)``; the two must agree (bit ``k`` is 1 iff ``margins[k] >
+  0``, §4's rule with ties to 0), else the message is refused as ``inconsistent_bits``.
 * :class:`PolicyChunk`, the replies of the queryable ``hswarm/<swarm>/policy``:
   ``v, swarm, policy_id, index, count, size, data: bin``.  A policy artifact is served in chunks
   because Zenoh's low-latency transport does not fragment messages (a single message must fit in
@@ -105,6 +106,12 @@ class OutOfRange(WireError):
     """A value is outside its range (negative step, NaN state, bits >= 2^len(dims), ...)."""
 
     cause = "out_of_range"
+
+
+class InconsistentBits(WireError):
+    """The bits contradict their own margins: bit ``k`` must be 1 iff ``margins[k] > 0``."""
+
+    cause = "inconsistent_bits"
 
 
 # ------------------------------------------------------------------------------- keys
@@ -535,12 +542,24 @@ def _decode_bits(obj: dict) -> Bits:
     if len(set(dims)) != len(dims):
         raise OutOfRange(f"field 'dims' repeats a dimension: {dims}")
     margins = _floats(obj, "margins", len(dims), len(dims))
+    bits = _int(obj, "bits", 0, (1 << len(dims)) - 1)
+    # §4's one decision rule (hswarm.policy._rule): bit k = 1 iff H_k1 > H_k0, i.e. iff
+    # margins[k] > 0 (a margin of 0, or -0.0, goes with bit 0).  A message whose bits say one
+    # thing and whose margins another cannot be voted on: which half would be the decision?
+    want = 0
+    for k, m in enumerate(margins):
+        if m > 0.0:
+            want |= 1 << k
+    if want != bits:
+        k = (want ^ bits).bit_length() - 1
+        raise InconsistentBits(f"bit {k} (dimension {dims[k]}) is {(bits >> k) & 1} but its "
+                               f"margin is {margins[k]!r}: bit k must be 1 iff margin k > 0")
     return Bits(
         swarm=_name(obj, "swarm"),
         step=_int(obj, "step", 0, MAX_STEP),
         agent=_name(obj, "agent"),
         dims=tuple(dims),
-        bits=_int(obj, "bits", 0, (1 << len(dims)) - 1),
+        bits=bits,
         margins=margins,
         policy_id=_policy_id(obj),
         t_ns=_int(obj, "t_ns", 0, MAX_STEP),

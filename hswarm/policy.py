@@ -55,7 +55,7 @@ PolicyFormatError = PolicyError  # the historical name: one class, caught by man
 
 __all__ = [
     "POLICY_FORMAT", "HPolicy", "PolicyError", "PolicyFormatError", "QPolicy", "VModelPolicy",
-    "face_bits", "face_margins",
+    "MARGIN_LEVELS", "face_bits", "face_margins", "margin_profile", "margin_quantiles",
 ]
 
 
@@ -77,6 +77,42 @@ def face_margins(H: np.ndarray) -> np.ndarray:
     (face_margins(H) > 0)`` exactly (IEEE subtraction of finite doubles is 0 only for equal
     operands)."""
     return H[..., 1::2] - H[..., 0::2]
+
+
+#: Quantile levels of the stored margin profile (0 %, 5 %, …, 100 %): the last one, the maximum
+#: of ``|H_i1 − H_i0|`` over the training states, is the scale a vote clips a copy's margin to.
+MARGIN_LEVELS: tuple[float, ...] = tuple(round(i / 20, 2) for i in range(21))
+
+
+def margin_profile(margins) -> dict:
+    """The profile of ``|H_i1 − H_i0|`` over training states, for the artifact's summary:
+    ``{"levels": MARGIN_LEVELS, "quantiles": q}`` with ``q[i]`` the quantiles of dimension
+    ``i`` (``margins (n, d)``) or, for an ensemble, ``q[r][i]`` those of member ``r``
+    (``margins (K, n, d)``)."""
+    A = np.abs(np.asarray(margins, dtype=float))
+    if A.ndim not in (2, 3) or A.shape[-2] < 1 or not np.all(np.isfinite(A)):
+        raise ValueError(f"margins must be finite, shaped (n, d) or (K, n, d), got {A.shape}")
+    q = np.quantile(A, MARGIN_LEVELS, axis=-2)  # (L, d) or (L, K, d)
+    return {"levels": list(MARGIN_LEVELS), "quantiles": np.moveaxis(q, 0, -1).tolist()}
+
+
+def margin_quantiles(policy) -> np.ndarray | None:
+    """The stored profile of a policy (:func:`margin_profile`, in ``summary["margin_profile"]``)
+    as ``(K, d, len(MARGIN_LEVELS))`` (K = 1 for an :class:`HPolicy`, one row per global
+    dimension, a slice included), or ``None`` if the artifact has none or it is malformed
+    (artifacts written before it: the caller decides the fallback)."""
+    prof = (getattr(policy, "summary", None) or {}).get("margin_profile")
+    if not isinstance(prof, dict) or prof.get("levels") != list(MARGIN_LEVELS):
+        return None
+    try:
+        q = np.asarray(prof["quantiles"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        return None
+    K, d = getattr(policy, "K", None), policy.code.d
+    q = q[None] if K is None and q.ndim == 2 else q
+    ok = (q.ndim == 3 and q.shape == ((K or 1), d, len(MARGIN_LEVELS))
+          and np.all(np.isfinite(q)) and np.all(np.diff(q, axis=-1) >= 0) and np.all(q >= 0))
+    return q if ok else None
 
 
 def face_decisions(h: Sequence[float]) -> tuple[int, list[float]]:

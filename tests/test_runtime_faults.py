@@ -95,7 +95,7 @@ def test_killed_agent_is_seen_dead_its_bits_held_and_its_restart_rejoins(bike, t
 
 
 def _bits(swarm, step, agent, dims, bits, pid) -> bytes:
-    m = tuple(1.0 for _ in dims)
+    m = tuple(1.0 if (bits >> k) & 1 else -1.0 for k in range(len(dims)))  # consistent bits
     return wire.Bits(swarm, step, agent, tuple(dims), bits, m, pid, time.time_ns()).encode()
 
 

@@ -47,7 +47,7 @@ from hswarm import alp, lp
 from hswarm.ensemble import EnsemblePolicy
 from hswarm.features import FeatureMap, QuadraticFeatures
 from hswarm.lp import LPOptions
-from hswarm.policy import HPolicy, VModelPolicy
+from hswarm.policy import HPolicy, VModelPolicy, margin_profile
 from hswarm.samples import Samples
 
 PRESETS = ("paper", "literal", "tuned")
@@ -868,8 +868,13 @@ def train_policy(domain_name: str, method: str = "h-alp", episodes: int = 50, se
     samples = collect(dom, int(episodes), seed, run)
     policy, info = train(dom, method, samples, s, train_rng(seed, episodes, run))
     if isinstance(policy, HPolicy | EnsemblePolicy):
+        # |H_i1 − H_i0| over the training states (s and s'), per dimension and member: the
+        # plant's bounded vote clips each copy's margin to its maximum, and flip:P draws from it
+        S = np.vstack([samples.s, samples.s2])
+        M = (policy.member_margins(S) if isinstance(policy, EnsemblePolicy)
+             else policy.margins(S))
         describe(policy, domain=key, episodes=int(episodes), seed=int(seed), run=int(run),
-                 preset=preset)
+                 preset=preset, margin_profile=margin_profile(M))
     return policy
 
 
