@@ -1158,9 +1158,14 @@ class Plant:
             except Exception:  # already gone with the session
                 pass
         self._timer.join(timeout=2)
-        self._server.join(timeout=2)
-        self._watcher.join(timeout=2)
-        self._admin_thread.join(timeout=2)
+
+    def join_threads(self, timeout: float = 2.0) -> None:
+        """Wait for the threads blocked in a channel's ``recv`` (policy server, death watcher,
+        admin server): they return once the session is closed -- an ``undeclare`` from another
+        thread fails with "Already borrowed" while they wait in ``recv``, so joining them before
+        the session closes waited out every timeout (6 s per run)."""
+        for t in (self._server, self._watcher, self._admin_thread):
+            t.join(timeout=timeout)
 
 
 #: Exit status of ``hswarm run``/``hswarm plant`` when the controlled system did not stay up
@@ -1200,7 +1205,8 @@ def close_plant(plant: Plant | None, z: zenoh.Session) -> bool:
     """Close ``plant`` (if it was made) and then its session, bounded by
     :func:`session.close_within`; ``False`` if Zenoh was wedged."""
     closers = [plant.close] if plant is not None else []
-    return session.close_within([*closers, z.close], what="the plant's Zenoh session")
+    after = [plant.join_threads] if plant is not None else []
+    return session.close_within([*closers, z.close, *after], what="the plant's Zenoh session")
 
 
 # ====================================================================== CLI
