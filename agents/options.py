@@ -193,6 +193,13 @@ class Options:
     """Behaviour shared by the option dataclasses: check, argv, parse, replace, echo."""
 
     def __post_init__(self) -> None:
+        for sp in specs(type(self)):  # friendly forms: a path for a file name, a list for items
+            v = getattr(self, sp.name)
+            if isinstance(v, os.PathLike):
+                object.__setattr__(self, sp.name, os.fspath(v))
+            elif sp.kind == "many" and isinstance(v, list):
+                object.__setattr__(self, sp.name, tuple(os.fspath(x) if isinstance(
+                    x, os.PathLike) else x for x in v))
         self.check()
 
     def check(self) -> None:

@@ -450,226 +450,324 @@ class Swapper:
         return entry.get("decide", False)
 
 
-def answer_states(z, swarm: str, policy_id: str, speakers: list[tuple[str, tuple[int, ...]]],
-                  decide, received: Counter, published: Counter, drops: wire.DropCounter,
-                  report: dict, drop: float = 0.0, delay_ms: float = 0.0,
-                  remake: Callable | None = None, explore: float = 0.0,
-                  seed: int | None = None) -> int:
+# ====================================================================== the one decision loop
+class Answerer:
+    """A decider kind plugged into :func:`answer_loop`: it declares its own subscriptions,
+    publishers and liveliness tokens, says how the next input arrives (:meth:`next`), decides
+    (:meth:`decide`) and publishes (:meth:`publish`).  ``kind``'s per-answer options (explore,
+    drop, delay: :data:`agents.deciders.SUPPORTS`) are applied by the loop, between the two,
+    for the kinds that honour them (the options refuse them for the others)."""
+
+    kind = "h"
+    report: dict
+
+    def next(self) -> tuple[int, int, object] | None:
+        """Block for the next input: ``(t_in ns, step, what decide needs)``, None to skip."""
+        raise NotImplementedError
+
+    def decide(self, step: int, inp) -> list[tuple[int, list[float]]] | object | None:
+        """The answer to ``inp`` (None: refused, counted by the answerer)."""
+        raise NotImplementedError
+
+    def publish(self, step: int, out) -> None:
+        raise NotImplementedError
+
+    def after(self) -> None:
+        """Work after the answer is out (e.g. start a live swap's fetch)."""
+
+    def close(self) -> None:
+        """Write the report's loop fields and undeclare everything."""
+
+
+class Faults:
+    """The per-answer faults and exploration of ``hswarm agent`` (``--explore``, ``--drop``,
+    ``--delay-ms``), drawn reproducibly per (seed, process) when seeded."""
+
+    def __init__(self, opts: AgentOptions, speakers: list[tuple[str, tuple[int, ...]]],
+                 report: dict):
+        self.explore, self.drop, self.delay_ms = opts.explore, opts.drop, opts.delay_ms
+        self.speakers, self.report = speakers, report
+        self.rng = np.random.default_rng(None if opts.seed is None else [
+            opts.seed, zlib.crc32(",".join(a for a, _ in speakers).encode())])
+
+    def __bool__(self) -> bool:
+        return bool(self.explore or self.drop or self.delay_ms)
+
+    def __call__(self, results: list[tuple[int, list[float]]]):
+        """The answer as the faults leave it, None if dropped."""
+        if self.explore and self.rng.random() < self.explore:
+            results = [_random_answer(self.rng, len(dims), m)
+                       for (_, dims), (_, m) in zip(self.speakers, results, strict=True)]
+            self.report["explored"] = self.report.get("explored", 0) + 1
+        if self.delay_ms:
+            time.sleep(self.delay_ms / 1e3)
+        if self.drop and self.rng.random() < self.drop:
+            self.report["dropped_by_fault"] = self.report.get("dropped_by_fault", 0) + 1
+            return None
+        return results
+
+
+def answer_loop(ans: Answerer, faults: Faults | None = None) -> int:
+    """The one decision loop of every agent process: input -> decide -> (faults) -> publish,
+    until a stop signal; the answerer's report fields are written on every exit."""
+    faults = faults if faults and ans.kind in ("h", "central") else None
+    busy = _Busy()
+    _ready(ans.report)
+    try:
+        while True:
+            got = ans.next()
+            if got is None:
+                continue
+            t_in, step, inp = got
+            out = ans.decide(step, inp)
+            if out is None:
+                continue
+            if faults is not None:  # injected faults, exploration: off the normal path
+                out = faults(out)
+                if out is None:
+                    continue
+            ans.publish(step, out)
+            busy.add(t_in)
+            ans.after()
+    finally:
+        busy.report(ans.report)
+        ans.close()
+    return 0
+
+
+class StateAnswerer(Answerer):
     """State in -> ``decide(s)`` -> one ``Bits`` per speaker out (an H agent speaks for itself,
     the central decider for every agent).  ``decide`` returns ``[(bits, margins), ...]``, one
     per speaker, in order.  ``remake(policy) -> decide``: live swaps are followed (the plant's
     announcement, :class:`Swapper`); the switch happens at the first state under the new id.
-    ``explore``: with this probability a state is answered with uniformly random bits for every
-    speaker's dimensions (ε-greedy exploration done where the decision is made, so a recording
-    plant records the action applied; counted as ``explored``)."""
-    skey = wire.state_key(swarm)
-    sub = z.declare_subscriber(skey, zenoh.handlers.FifoChannel(1024))
-    outs = []
-    for agent, dims in speakers:
-        bkey = wire.bits_key(swarm, agent)
-        outs.append((z.declare_publisher(bkey, express=True),
-                     wire.BitsPacker(swarm, agent, dims, policy_id).pack, bkey))
-    tokens = [z.liveliness().declare_token(wire.alive_key(swarm, a)) for a, _ in speakers]
-    inbox = StateInbox(sub, swarm, policy_id, received, drops, skey)
-    swapper = None if remake is None else Swapper(z, swarm, remake, received, report)
-    if swapper is not None:
+    Exploration (``--explore``) is done here, where the decision is made, so a recording plant
+    records the action applied (counted as ``explored``)."""
 
-        def switch(new_id: str, step: int) -> bool | None:
-            nonlocal decide, outs
-            new = swapper.ready(new_id)
-            if not new:
-                return new
-            decide = new
-            outs = [(pub, wire.BitsPacker(swarm, agent, dims, new_id).pack, bkey)
-                    for (pub, _, bkey), (agent, dims) in zip(outs, speakers, strict=True)]
-            entry = swapper.pending[new_id]
-            swapper.log.append({"policy_id": new_id, "fetch_s": entry["fetch_s"],
-                                "announced_for": entry["step"], "at_step": step})
-            report["policy_id"] = new_id
-            return True
+    def __init__(self, z, swarm: str, policy_id: str,
+                 speakers: list[tuple[str, tuple[int, ...]]], decide, received: Counter,
+                 published: Counter, drops: wire.DropCounter, report: dict,
+                 remake: Callable | None = None, kind: str = "h"):
+        self.kind, self.report, self.published, self.drops = kind, report, published, drops
+        self.decide_s, self.speakers = decide, speakers
+        self.skey = wire.state_key(swarm)
+        self.sub = z.declare_subscriber(self.skey, zenoh.handlers.FifoChannel(1024))
+        self.outs = []
+        for agent, dims in speakers:
+            bkey = wire.bits_key(swarm, agent)
+            self.outs.append((z.declare_publisher(bkey, express=True),
+                              wire.BitsPacker(swarm, agent, dims, policy_id).pack, bkey))
+        self.tokens = [z.liveliness().declare_token(wire.alive_key(swarm, a))
+                       for a, _ in speakers]
+        self.inbox = StateInbox(self.sub, swarm, policy_id, received, drops, self.skey)
+        self.swapper = None if remake is None else Swapper(z, swarm, remake, received, report)
+        if self.swapper is not None:
+            self.inbox.switch = self._switch
+        self.swarm = swarm
 
-        inbox.switch = switch
-    faulty = bool(drop or delay_ms or explore)
-    # --drop and --explore draws: reproducible per (seed, process) when seeded
-    rng = np.random.default_rng(None if seed is None else
-                                [seed, zlib.crc32(",".join(a for a, _ in speakers).encode())])
-    _ready(report)
-    busy = _Busy()
-    try:
-        while True:
-            first = SIGNALS.recv(sub)
-            t_in = time.perf_counter_ns()
-            got = inbox.newest(first)
-            if got is None:
-                continue
-            step, s = got
-            try:
-                results = decide(s)
-            except (ValueError, IndexError, TypeError) as exc:  # e.g. a state of another length
-                drops.drop("bad_state", f"cannot decide on a state of {len(s)} values: {exc}", skey)
-                inbox.refuse(step)
-                continue
-            if faulty:  # injected faults (--drop, --delay-ms), exploration: off the normal path
-                if explore and rng.random() < explore:
-                    results = [_random_answer(rng, len(dims), m)
-                               for (_, dims), (_, m) in zip(speakers, results, strict=True)]
-                    report["explored"] = report.get("explored", 0) + 1
-                if delay_ms:
-                    time.sleep(delay_ms / 1e3)
-                if drop and rng.random() < drop:
-                    report["dropped_by_fault"] = report.get("dropped_by_fault", 0) + 1
-                    continue
-            t_ns = time.time_ns()
-            for (pub, pack, bkey), (bits, margins) in zip(outs, results, strict=True):
-                pub.put(pack(step, bits, margins, t_ns))
-                published[bkey] += 1
-            busy.add(t_in)
-            if swapper is not None:  # after the answer: announcements start their fetch now
-                swapper.poll()
-    finally:
-        busy.report(report)
-        report["state_steps"] = inbox.step_report()
-        _undeclare(*tokens, sub, *(p for p, _, _ in outs),
-                   None if swapper is None else swapper.sub)
-    return 0
+    def _switch(self, new_id: str, step: int) -> bool | None:
+        new = self.swapper.ready(new_id)  # type: ignore[union-attr]
+        if not new:
+            return new
+        self.decide_s = new
+        self.outs = [(pub, wire.BitsPacker(self.swarm, agent, dims, new_id).pack, bkey)
+                     for (pub, _, bkey), (agent, dims) in zip(self.outs, self.speakers,
+                                                               strict=True)]
+        entry = self.swapper.pending[new_id]  # type: ignore[union-attr]
+        self.swapper.log.append({"policy_id": new_id, "fetch_s": entry["fetch_s"],  # type: ignore[union-attr]
+                                 "announced_for": entry["step"], "at_step": step})
+        self.report["policy_id"] = new_id
+        return True
 
+    def next(self):
+        first = SIGNALS.recv(self.sub)
+        t_in = time.perf_counter_ns()
+        got = self.inbox.newest(first)
+        return None if got is None else (t_in, got[0], got[1])
 
-def answer_echo(z, swarm: str, agent: str, dims: tuple[int, ...], received: Counter,
-                published: Counter, report: dict) -> int:
-    """The transport floor: answer each state at once with fixed bits, no validation."""
-    skey, bkey = wire.state_key(swarm), wire.bits_key(swarm, agent)
-    sub = z.declare_subscriber(skey, zenoh.handlers.FifoChannel(1024))
-    pub = z.declare_publisher(bkey, express=True)
-    token = z.liveliness().declare_token(wire.alive_key(swarm, agent))
-    bits, zeros = deciders.EchoDecider(dims).decide()
-    pack = None
-    _ready(report)
-    cpu0 = time.thread_time()
-    n = m = 0
-    try:
-        while True:
-            sample = SIGNALS.recv(sub)
-            m += 1
-            try:
-                msg = msgpack.unpackb(sample.payload.to_bytes())
-                step, pid = int(msg["step"]), str(msg["policy_id"])
-            except (ValueError, TypeError, KeyError, msgpack.UnpackException):
-                continue  # the floor validates nothing, but garbage must not stop it
-            if pack is None:  # the floor answers under the plant's policy id
-                pack = wire.BitsPacker(swarm, agent, dims, pid).pack
-                report["policy_id"] = pid
-            pub.put(pack(step, bits, zeros, 0))
-            n += 1
-    finally:
-        received[skey] += m
-        published[bkey] += n
-        report["states_answered"] = n
-        if n:
-            report["loop_cpu_us_per_state"] = round((time.thread_time() - cpu0) / n * 1e6, 1)
-        _undeclare(token, sub, pub)
-
-
-def answer_chain(z, swarm: str, agent: str, link: deciders.ChainLink, prev: str | None,
-                 nxt: str | None, policy_id: str, link_timeout: float, received: Counter,
-                 published: Counter, drops: wire.DropCounter, report: dict) -> int:
-    """One link of the sequential chain (:class:`agents.deciders.ChainLink`)."""
-    skey, ckey, bkey = (wire.state_key(swarm), wire.chain_key(swarm, agent),
-                        wire.bits_key(swarm, agent))
-    sub_s = z.declare_subscriber(skey, zenoh.handlers.FifoChannel(1024))
-    sub_c = z.declare_subscriber(ckey, zenoh.handlers.FifoChannel(1024)) if prev else None
-    # a marker queryable, declared after the subscriber and never queried: the plant has no
-    # queryable there and peers do not route, so the predecessor's querier matches only once
-    # the direct link carries our declarations -- the subscriber's included
-    marker = z.declare_queryable(ckey, zenoh.handlers.FifoChannel(1)) if prev else None
-    pub_b = z.declare_publisher(bkey, express=True)
-    pack_b = wire.BitsPacker(swarm, agent, link.dims, policy_id).pack
-    nkey = wire.chain_key(swarm, nxt) if nxt else None
-    pub_c = z.declare_publisher(nkey, express=True) if nkey else None
-    pack_c = wire.BitsPacker(swarm, agent, range(link.dims[-1] + 1), policy_id).pack
-    if pub_c is not None:  # the next link must hear us before the plant may start (the
-        # publisher's own matching status is no proof: the plant's ** subscriber matches too)
-        probe = z.declare_querier(nkey)
-        end = time.monotonic() + link_timeout
+    def decide(self, step: int, s):
         try:
-            while not probe.matching_status.matching:
-                if time.monotonic() > end:
-                    raise ValueError(f"no direct link to the next agent {nxt} within "
-                                     f"{link_timeout:g} s: is it running?")
-                time.sleep(0.01)
-        finally:
-            probe.undeclare()
-    token = z.liveliness().declare_token(wire.alive_key(swarm, agent))
-    inbox = StateInbox(sub_s, swarm, policy_id, received, drops, skey)
-    _ready(report)
-    lo = link.first
-    prefix_dims = tuple(range(lo))
-    states: dict[int, np.ndarray] = {}
-    busy = _Busy()
-    try:
-        while True:
-            if sub_c is None:  # link 0: the state alone
-                got = inbox.newest(SIGNALS.recv(sub_s))
-                t_in = time.perf_counter_ns()
-                if got is None:
-                    continue
-                (step, s), prefix, pm = got, 0, []
-            else:
-                batch = drain(sub_c, SIGNALS.recv(sub_c))
-                t_in = time.perf_counter_ns()
-                received[ckey] += len(batch)
-                c = None
-                for sample in batch:
-                    try:
-                        b = wire.decode_bits(sample.payload.to_bytes())
-                    except wire.WireError as exc:
-                        drops.drop(exc, key=ckey)
-                        continue
-                    if b.swarm != swarm or b.policy_id != policy_id:
-                        drops.drop("wrong_policy", "chain bits of another swarm/policy", ckey)
-                    elif b.agent != prev or b.dims != prefix_dims:
-                        drops.drop("wrong_dims", f"chain bits from {b.agent} dims {b.dims}", ckey)
-                    else:
-                        if c is not None:
-                            drops.drop("stale_chain", "a newer prefix was already queued", ckey)
-                        c = b
-                if c is None:
-                    continue
-                step = c.step
-                while step not in states:  # the state of that step (usually already queued)
-                    got = sub_s.try_recv()
-                    if got is None:
-                        got = SIGNALS.recv(sub_s)
-                    st = inbox.newest(got)
-                    if st is not None:
-                        states[st[0]] = st[1]
-                    if st is not None and st[0] > step:
-                        break  # the state of the prefix's step was lost or superseded
-                for old in [k for k in states if k < step]:
-                    drops.drop("unanswered_state", "no prefix arrived for this state")
-                    del states[old]
-                s = states.pop(step, None)
-                if s is None:
-                    drops.drop("stale_chain", f"no state for step {step}", ckey)
-                    continue
-                prefix, pm = c.bits, list(c.margins)
+            return self.decide_s(s)
+        except (ValueError, IndexError, TypeError) as exc:  # e.g. a state of another length
+            self.drops.drop("bad_state", f"cannot decide on a state of {len(s)} values: {exc}",
+                            self.skey)
+            self.inbox.refuse(step)
+            return None
+
+    def publish(self, step: int, out) -> None:
+        t_ns = time.time_ns()
+        for (pub, pack, bkey), (bits, margins) in zip(self.outs, out, strict=True):
+            pub.put(pack(step, bits, margins, t_ns))
+            self.published[bkey] += 1
+
+    def after(self) -> None:
+        if self.swapper is not None:  # after the answer: announcements start their fetch now
+            self.swapper.poll()
+
+    def close(self) -> None:
+        self.report["state_steps"] = self.inbox.step_report()
+        _undeclare(*self.tokens, self.sub, *(p for p, _, _ in self.outs),
+                   None if self.swapper is None else self.swapper.sub)
+
+
+class EchoAnswerer(Answerer):
+    """The transport floor: answer each state at once with fixed bits, no validation."""
+
+    kind = "echo"
+
+    def __init__(self, z, swarm: str, agent: str, dims: tuple[int, ...], received: Counter,
+                 published: Counter, report: dict):
+        self.swarm, self.agent, self.dims, self.report = swarm, agent, dims, report
+        self.received, self.published = received, published
+        self.skey, self.bkey = wire.state_key(swarm), wire.bits_key(swarm, agent)
+        self.sub = z.declare_subscriber(self.skey, zenoh.handlers.FifoChannel(1024))
+        self.pub = z.declare_publisher(self.bkey, express=True)
+        self.token = z.liveliness().declare_token(wire.alive_key(swarm, agent))
+        self.bits, self.zeros = deciders.EchoDecider(dims).decide()
+        self.pack = None
+        self.n = self.m = 0
+
+    def next(self):
+        sample = SIGNALS.recv(self.sub)
+        self.m += 1
+        try:
+            msg = msgpack.unpackb(sample.payload.to_bytes())
+            step, pid = int(msg["step"]), str(msg["policy_id"])
+        except (ValueError, TypeError, KeyError, msgpack.UnpackException):
+            return None  # the floor validates nothing, but garbage must not stop it
+        if self.pack is None:  # the floor answers under the plant's policy id
+            self.pack = wire.BitsPacker(self.swarm, self.agent, self.dims, pid).pack
+            self.report["policy_id"] = pid
+        return time.perf_counter_ns(), step, None
+
+    def decide(self, step: int, inp):  # noqa: ARG002
+        return self.bits
+
+    def publish(self, step: int, out) -> None:
+        self.pub.put(self.pack(step, out, self.zeros, 0))  # type: ignore[misc]
+        self.n += 1
+
+    def close(self) -> None:
+        self.received[self.skey] += self.m
+        self.published[self.bkey] += self.n
+        _undeclare(self.token, self.sub, self.pub)
+
+
+class ChainAnswerer(Answerer):
+    """One link of the sequential chain (:class:`agents.deciders.ChainLink`): link 0 decides
+    from the state alone; link k waits for link k-1's prefix on its chain key, matches it with
+    the state of the same step, decides its levels, and forwards the grown prefix to the next
+    link (first: it is on the critical path) before sending its own bits to the plant."""
+
+    kind = "chain"
+
+    def __init__(self, z, swarm: str, agent: str, link: deciders.ChainLink, prev: str | None,
+                 nxt: str | None, policy_id: str, link_timeout: float, received: Counter,
+                 published: Counter, drops: wire.DropCounter, report: dict):
+        self.link, self.prev, self.swarm, self.policy_id = link, prev, swarm, policy_id
+        self.received, self.published, self.drops, self.report = (received, published, drops,
+                                                                  report)
+        self.skey, self.ckey, self.bkey = (wire.state_key(swarm), wire.chain_key(swarm, agent),
+                                           wire.bits_key(swarm, agent))
+        self.sub_s = z.declare_subscriber(self.skey, zenoh.handlers.FifoChannel(1024))
+        self.sub_c = z.declare_subscriber(self.ckey, zenoh.handlers.FifoChannel(1024)) \
+            if prev else None
+        # a marker queryable, declared after the subscriber and never queried: the plant has no
+        # queryable there and peers do not route, so the predecessor's querier matches only once
+        # the direct link carries our declarations -- the subscriber's included
+        self.marker = z.declare_queryable(self.ckey, zenoh.handlers.FifoChannel(1)) \
+            if prev else None
+        self.pub_b = z.declare_publisher(self.bkey, express=True)
+        self.pack_b = wire.BitsPacker(swarm, agent, link.dims, policy_id).pack
+        self.nkey = wire.chain_key(swarm, nxt) if nxt else None
+        self.pub_c = z.declare_publisher(self.nkey, express=True) if self.nkey else None
+        self.pack_c = wire.BitsPacker(swarm, agent, range(link.dims[-1] + 1), policy_id).pack
+        if self.pub_c is not None:  # the next link must hear us before the plant may start
+            # (the publisher's own matching status is no proof: the plant's ** subscriber
+            # matches too)
+            probe = z.declare_querier(self.nkey)
+            end = time.monotonic() + link_timeout
             try:
-                mine, mm, grown = link.decide(s, prefix)
-            except (ValueError, IndexError, TypeError) as exc:
-                drops.drop("bad_state", f"cannot decide on a state of {len(s)} values: {exc}", skey)
-                inbox.refuse(step)
+                while not probe.matching_status.matching:
+                    if time.monotonic() > end:
+                        raise ValueError(f"no direct link to the next agent {nxt} within "
+                                         f"{link_timeout:g} s: is it running?")
+                    time.sleep(0.01)
+            finally:
+                probe.undeclare()
+        self.token = z.liveliness().declare_token(wire.alive_key(swarm, agent))
+        self.inbox = StateInbox(self.sub_s, swarm, policy_id, received, drops, self.skey)
+        self.prefix_dims = tuple(range(link.first))
+        self.states: dict[int, np.ndarray] = {}
+
+    def next(self):
+        if self.sub_c is None:  # link 0: the state alone
+            got = self.inbox.newest(SIGNALS.recv(self.sub_s))
+            t_in = time.perf_counter_ns()
+            return None if got is None else (t_in, got[0], (got[1], 0, []))
+        batch = drain(self.sub_c, SIGNALS.recv(self.sub_c))
+        t_in = time.perf_counter_ns()
+        self.received[self.ckey] += len(batch)
+        c = None
+        for sample in batch:
+            try:
+                b = wire.decode_bits(sample.payload.to_bytes())
+            except wire.WireError as exc:
+                self.drops.drop(exc, key=self.ckey)
                 continue
-            t_ns = time.time_ns()
-            if pub_c is not None:  # first: the next link is on the critical path
-                pub_c.put(pack_c(step, grown, pm + mm, t_ns))
-                published[nkey] += 1
-            pub_b.put(pack_b(step, mine, mm, t_ns))
-            published[bkey] += 1
-            busy.add(t_in)
-    finally:
-        busy.report(report)
-        report["state_steps"] = inbox.step_report()
-        _undeclare(token, sub_s, sub_c, marker, pub_b, pub_c)
-    return 0
+            if b.swarm != self.swarm or b.policy_id != self.policy_id:
+                self.drops.drop("wrong_policy", "chain bits of another swarm/policy", self.ckey)
+            elif b.agent != self.prev or b.dims != self.prefix_dims:
+                self.drops.drop("wrong_dims", f"chain bits from {b.agent} dims {b.dims}",
+                                self.ckey)
+            else:
+                if c is not None:
+                    self.drops.drop("stale_chain", "a newer prefix was already queued",
+                                    self.ckey)
+                c = b
+        if c is None:
+            return None
+        step = c.step
+        while step not in self.states:  # the state of that step (usually already queued)
+            got = self.sub_s.try_recv()
+            if got is None:
+                got = SIGNALS.recv(self.sub_s)
+            st = self.inbox.newest(got)
+            if st is not None:
+                self.states[st[0]] = st[1]
+            if st is not None and st[0] > step:
+                break  # the state of the prefix's step was lost or superseded
+        for old in [k for k in self.states if k < step]:
+            self.drops.drop("unanswered_state", "no prefix arrived for this state")
+            del self.states[old]
+        s = self.states.pop(step, None)
+        if s is None:
+            self.drops.drop("stale_chain", f"no state for step {step}", self.ckey)
+            return None
+        return t_in, step, (s, c.bits, list(c.margins))
+
+    def decide(self, step: int, inp):
+        s, prefix, pm = inp
+        try:
+            mine, mm, grown = self.link.decide(s, prefix)
+        except (ValueError, IndexError, TypeError) as exc:
+            self.drops.drop("bad_state", f"cannot decide on a state of {len(s)} values: {exc}",
+                            self.skey)
+            self.inbox.refuse(step)
+            return None
+        return mine, mm, grown, pm
+
+    def publish(self, step: int, out) -> None:
+        mine, mm, grown, pm = out
+        t_ns = time.time_ns()
+        if self.pub_c is not None:  # first: the next link is on the critical path
+            self.pub_c.put(self.pack_c(step, grown, pm + mm, t_ns))
+            self.published[self.nkey] += 1
+        self.pub_b.put(self.pack_b(step, mine, mm, t_ns))
+        self.published[self.bkey] += 1
+
+    def close(self) -> None:
+        self.report["state_steps"] = self.inbox.step_report()
+        _undeclare(self.token, self.sub_s, self.sub_c, self.marker, self.pub_b, self.pub_c)
 
 
 # ====================================================================== the process
@@ -770,26 +868,27 @@ def main(args: argparse.Namespace | AgentOptions) -> int:
 
     def body(z, received, published, drops) -> int:
         if kind == "echo":
-            return answer_echo(z, swarm, name, speakers[0][1], received, published, report)
+            return answer_loop(EchoAnswerer(z, swarm, name, speakers[0][1], received,
+                                            published, report))
         policy, pid = _policy(z, opts, swarm, received)
         report["policy_id"] = pid
-        if kind in ("h", "central"):
-
-            def remake(pol):  # the decide of a policy (the first, and a live swap's)
-                if kind == "central":
-                    return deciders.CentralDecider(pol, dict(speakers)).decide
-                one = deciders.HDecider(pol, speakers[0][1], copies).decide  # our slice only
-                return lambda s: (one(s),)
-
-            decide = remake(policy)
-            del policy
-        else:
+        if kind == "chain":
             link = deciders.ChainLink(policy, speakers[0][1])
-            return answer_chain(z, swarm, name, link, opts.prev, opts.next, pid,
-                                opts.fetch_timeout, received, published, drops, report)
+            return answer_loop(ChainAnswerer(z, swarm, name, link, opts.prev, opts.next, pid,
+                                             opts.fetch_timeout, received, published, drops,
+                                             report))
+
+        def remake(pol):  # the decide of a policy (the first, and a live swap's)
+            if kind == "central":
+                return deciders.CentralDecider(pol, dict(speakers)).decide
+            one = deciders.HDecider(pol, speakers[0][1], copies).decide  # our slice only
+            return lambda s: (one(s),)
+
+        decide = remake(policy)
+        del policy
         log.info("ready: %s of policy %s", kind, pid[:12])
-        return answer_states(z, swarm, pid, speakers, decide, received, published, drops,
-                             report, opts.drop, opts.delay_ms, remake=remake,
-                             explore=opts.explore, seed=opts.seed)
+        return answer_loop(StateAnswerer(z, swarm, pid, speakers, decide, received, published,
+                                         drops, report, remake=remake, kind=kind),
+                           Faults(opts, speakers, report))
 
     return serve(opts, conf, report, body, label=f"hswarm agent {name}")
