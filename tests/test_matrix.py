@@ -91,7 +91,8 @@ def argv_of(row: dict, pols: dict[str, Path], work: Path, k: int) -> list[str]:
     out = ["bicycle", "--policy", str(pols[kind]), "--agents", "3", "--swarm", f"cell{k}",
            "--steps", "1500" if slow else "450", "--deadline-ms", "300", "--quiet",
            "--json", str(work / "summary.json"), "--coordination", row["coordination"],
-           "--gather", row["gather"], "--security", row["security"], "--seed", "3"]
+           "--gather", row["gather"], "--security", row["security"], "--seed", "3",
+           "--workdir", str(work / "work")]
     if row["replicas"] != 1 and not row["ensemble"]:
         out += ["--replicas", str(row["replicas"])]
     if row["planes"] == "two":
@@ -156,8 +157,14 @@ def test_combinations_no_run_can_honour_are_refused_before_starting(pair) -> Non
 def test_every_pair_of_features_runs_together(k: int, pols, tmp_path) -> None:
     row = ROWS[k]
     argv = argv_of(row, pols, tmp_path, k)
-    r = subprocess.run([sys.executable, "-m", "hswarm.cli", "run", *argv], cwd=tmp_path,
-                       capture_output=True, text=True, timeout=140)
+    (tmp_path / "work").mkdir()  # the children's logs, kept for a failure's message
+    try:
+        r = subprocess.run([sys.executable, "-m", "hswarm.cli", "run", *argv], cwd=tmp_path,
+                           capture_output=True, text=True, timeout=140)
+    except subprocess.TimeoutExpired as exc:  # a hung run is a failure: show where it was
+        logs = "".join(f"\n--- {p.name}\n" + p.read_text(errors="replace")[-1500:]
+                       for p in sorted(tmp_path.glob("**/*.log")))
+        pytest.fail(f"the run hung: {exc}\n{exc.stdout}\n{exc.stderr}{logs}")
     out = r.stdout + r.stderr
     assert "Traceback" not in out, out
     assert r.returncode in (0, 3), out
