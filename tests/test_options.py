@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from agents import launcher, wire
+from agents import deciders, launcher, wire
 from agents.options import (
     AgentOptions,
     OptionError,
@@ -81,6 +81,37 @@ def _strategy(cls: type, name: str):
     return one if s.kind == "many" else st.one_of(st.just(s.default), one)
 
 
+#: AgentOptions' fields whose valid values depend on the decider kind (and on each other)
+AGENT_KIND_FIELDS = ("decider", "echo_floor", "agent", "dims", "copies", "prev", "next", "names",
+                     "groups", "explore", "drop", "delay_ms")
+
+
+def _agent_kind_fields(draw) -> dict:
+    """AgentOptions' kind-dependent fields, drawn consistent with the kind: drawn independently,
+    about 19 of every 20 draws were refused (30 s for 60 examples); ``__post_init__`` still
+    judges every draw."""
+    kw = {"echo_floor": draw(st.booleans()),
+          "decider": draw(_strategy(AgentOptions, "decider"))}
+    kind = "echo" if kw["echo_floor"] else kw["decider"]
+    if kind == "central":
+        groups = draw(st.lists(DIMS, min_size=1, max_size=4))
+        kw["groups"] = ";".join(groups)
+        kw["names"] = ",".join(draw(st.lists(NAME, min_size=len(groups), max_size=len(groups))))
+    else:
+        kw["agent"], kw["dims"] = draw(NAME), draw(DIMS)
+        if draw(st.booleans()):
+            n = len(wire.parse_dims(kw["dims"]))
+            kw["copies"] = ",".join(map(str, draw(st.lists(st.integers(0, 3), min_size=n,
+                                                            max_size=n))))
+        for name in ("prev", "next"):
+            if kind == "chain" and draw(st.booleans()):
+                kw[name] = draw(NAME)
+    for name, what in (("explore", "explore"), ("drop", "drop"), ("delay_ms", "delay")):
+        if what in deciders.SUPPORTS[kind] and draw(st.booleans()):
+            kw[name] = draw(BY_NAME[name])
+    return kw
+
+
 def options_of(cls: type):
     """Valid options of ``cls`` with any subset of fields set (the invalid draws are discarded)."""
     fields = [f.name for f in dataclasses.fields(cls)]
@@ -88,7 +119,12 @@ def options_of(cls: type):
     @st.composite
     def build(draw):
         kw = {}
-        for name in fields:
+        if cls is AgentOptions:
+            kw = _agent_kind_fields(draw)
+            fields_left = [f for f in fields if f not in AGENT_KIND_FIELDS]
+        else:
+            fields_left = fields
+        for name in fields_left:
             s = next(s for s in specs(cls) if s.name == name)
             if s.kind == "positional" or s.required or draw(st.booleans()):
                 kw[name] = draw(_strategy(cls, name))
