@@ -103,13 +103,15 @@ def test_argmin_skips_failures_and_refuses_all_failed():
 
 
 def test_rollout_criterion_scores_minus_the_test_reward():
+    ov = {"test_max_steps": 300}  # a 300-step test episode: the V+model rollout is the cost
     rec = tune.tune("pendulum", "ralp", criterion="rollout", episodes=12, datasets=1,
-                    psi_grid=[100.0], quiet=True)
+                    psi_grid=[100.0], overrides=ov, quiet=True)
     assert rec["uses_simulator"] is True and rec["folds"] is None
     (pt,) = rec["points"]["psi"]
-    dom = paper.make_domain("pendulum")
+    dom = paper.make_domain("pendulum", ov)
+    assert dom.test_max_steps == 300
     smp = tune.tuning_samples(dom, 12, 0, 0)
-    pol, _ = paper.train(dom, "ralp", smp, paper.settings("pendulum", "ralp"))
+    pol, _ = paper.train(dom, "ralp", smp, paper.settings("pendulum", "ralp", ov))
     assert pt["score"] == pytest.approx(-tune.rollouts(dom, [pol])[0])
 
 
