@@ -66,7 +66,10 @@ def test_hswarm_swap_hands_a_running_plant_a_new_policy(pols, tmp_path) -> None:
             procs["bad"] = swap_cmd(pols["pendulum_file"])
         if plant.steps == 150:
             procs["good"] = swap_cmd(pols["new_file"])
-        return True
+        # run on (up to 700 steps) until both answered and the good swap took effect
+        return not (plant.steps > 150 and all(p.poll() is not None for p in procs.values())
+                    and (plant.policy_id == pols["new"].policy_id
+                         or procs["good"].returncode != 0))
 
     s = run("h", "bicycle", pols["old"], 4, steps=700, swarm="swap2", deadline_ms=2000,
             listen=[ep], auth=False, on_step=hook, realtime=True)
