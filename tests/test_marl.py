@@ -93,13 +93,15 @@ def test_sb3_ppo_trains_through_supersuit_and_beats_uniform(tmp_path):
     """PPO's own learn() on the 8-agent pendulum swarm, then a test from 10 shared starts."""
     mod = _example()
     out_file = tmp_path / "sb3.json"
-    out = mod.main(["--domain", "pendulum", "--groups", "8", "--timesteps", "10000",
+    # 5000 timesteps: 20 PPO updates of 256; 10 000 learned no better (mean return 203 vs 264
+    # at seed 0; uniform 6.5) in twice the time
+    out = mod.main(["--domain", "pendulum", "--groups", "8", "--timesteps", "5000",
                     "--test-runs", "10", "--test-steps", "300", "--halp-episodes", "0",
                     "--json", str(out_file)])
     assert json.loads(out_file.read_text())["mean_return"] == out["mean_return"]
     tr = out["training"]
     # the library's loop ran end to end over the swarm env
-    assert tr["timesteps"] >= 10000
+    assert tr["timesteps"] >= 5000
     assert tr["library_steps"] * out["algorithm"]["n_envs"] == tr["timesteps"]
     assert tr["infos_from_swarm_env"] == tr["timesteps"]  # every agent step was a swarm step
     assert tr["episodes"] > 10 and tr["longest_episode"] >= 1
