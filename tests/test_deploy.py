@@ -91,7 +91,9 @@ def test_readme_covers_multi_host_and_policy_over_the_bus() -> None:
 
 
 # ------------------------------------------------------------------ the secure router, live
-def _client(port: int, user: str | None, password: str | None) -> zenoh.Session:
+def _client(port: int, user: str | None, password: str | None,
+            timeout_ms: int = 3000) -> zenoh.Session:
+    """A client of the router; a refused one raises once ``timeout_ms`` has passed."""
     cfg = []
     if user is not None:
         cfg += [
@@ -100,7 +102,7 @@ def _client(port: int, user: str | None, password: str | None) -> zenoh.Session:
         ]
     conf = session.make_config("client", str(ZDIR / "client.json5"),
                                connect=[f"tcp/127.0.0.1:{port}"], cfg=cfg)
-    conf.insert_json5("connect/timeout_ms", "3000")
+    conf.insert_json5("connect/timeout_ms", str(timeout_ms))
     conf.insert_json5("connect/exit_on_failure", "true")
     return zenoh.open(conf)
 
@@ -139,8 +141,8 @@ def secure_router(tmp_path):
 def test_secure_router_refuses_puts_on_another_agents_key(secure_router) -> None:
     port, sw = secure_router, "demo"
     for user, pw in ((None, None), ("agent_1", "wrong-password"), ("mallory", "x")):
-        with pytest.raises(zenoh.ZError):
-            _client(port, user, pw).close()
+        with pytest.raises(zenoh.ZError):  # refused: the open gives up after its 1 s timeout
+            _client(port, user, pw, timeout_ms=1000).close()
     plant = _client(port, "plant", "plant-change-me")
     a0 = _client(port, "agent_0", "agent_0-change-me")
     a1 = _client(port, "agent_1", "agent_1-change-me")
