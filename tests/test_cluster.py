@@ -191,14 +191,14 @@ def test_peer_without_a_valid_certificate_cannot_join(tls_cluster, tmp_path) -> 
     (rogue_dir / "tls" / "ca.crt").write_bytes((dirs["agent_0"] / "tls" / "ca.crt").read_bytes())
     for ext in ("crt", "key"):
         (rogue_dir / "tls" / f"client.{ext}").write_bytes((other / f"agent_0.{ext}").read_bytes())
-    nocert = client_cfg("x")
+    nocert = client_cfg("x", timeout_ms=1000)  # a refused open waits out its timeout
     for k in ("connect_private_key", "connect_certificate"):
         del nocert["transport"]["link"]["tls"][k]
     sync = tmp_path / "sync"
     sync.mkdir()
     ns = c.hosts[1]
     good = result(probe(c, ns, "join", dirs["agent_0"], sync, client_cfg("agent_0")))
-    forged = result(probe(c, ns, "join", rogue_dir, sync, client_cfg("agent_0")))
+    forged = result(probe(c, ns, "join", rogue_dir, sync, client_cfg("agent_0", timeout_ms=1000)))
     bare = result(probe(c, ns, "join", dirs["agent_0"], sync, nocert))
     assert good == {"joined": True}  # the control: a certificate of the swarm's CA joins
     assert forged["joined"] is False, forged
