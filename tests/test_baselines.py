@@ -34,7 +34,9 @@ def test_pl2011_and_floors_on_the_pendulum(tmp_path):
 
 
 def test_floors_are_deterministic_for_a_seed(tmp_path):
-    a = _sweep(tmp_path / "a", domain="double_integrator", episodes="10", runs="2")
-    b = _sweep(tmp_path / "b", domain="double_integrator", episodes="10", runs="2")
+    kw = {"domain": "double_integrator", "episodes": "10", "runs": "2",
+          "extra": ("--no-figure",)}  # the rows are the claim; the figure is tested above
+    a = _sweep(tmp_path / "a", **kw)
+    b = _sweep(tmp_path / "b", **kw)
     key = ("method", "episodes", "run", "total_reward", "steps", "balanced")
     assert [tuple(r[k] for k in key) for r in a] == [tuple(r[k] for k in key) for r in b]
