@@ -390,6 +390,7 @@ class _Identities:
     plant_cfg: list[str]
     env: dict[str, dict[str, str]]
     authentication: str
+    secrets_file: Path | None = None  # removed with the run (the passwords do not outlive it)
 
     def env_of(self, name: str) -> dict[str, str]:
         return self.env.get(name, {})
@@ -420,7 +421,7 @@ def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], work
             conf, zen, ['transport/auth/usrpwd/user:"plant"',
                         f"transport/auth/usrpwd/password:{json.dumps(pw['plant'])}"],
             {a: {session.SECRET_ENV: pw[a], session.USER_ENV: a} for a in names},
-            "per-process passwords; router access control from the key table")
+            "per-process passwords; router access control from the key table", users)
     tls = workdir / "tls"
     paths = certs.make_all(tls, ["plant", *names], {r: ["127.0.0.1", "localhost"]
                                                      for r in routers})
@@ -484,6 +485,8 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
             plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
             env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
         ids = _identities(opts, zen, router_eps, workdir)
+        if ids is not None and ids.secrets_file is not None:
+            stack.callback(ids.secrets_file.unlink, missing_ok=True)
         if ids is not None:
             zen, plant_cfg = ids.client, [*plant_cfg, *ids.plant_cfg,
                                           *(c.replace(WHO, "plant") for c in ids.client.cfg
@@ -535,11 +538,11 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
                 plant.fault_step = 0
         plan = FaultPlan(faults, {**cmds, **router_cmds}, workdir, env_extra,
                          others=router_procs)
-        stack.callback(plan.close)
-        if record:  # nothing recorded is lost: saved first on every exit path
-            stack.callback(_save_record, plant, opts.record, hooks.say, st.output_errors)
         on_step = _chain_hooks(plant, opts, n_steps, swap_to, plan, hooks.on_step)
         stack.callback(lambda: st.codes.update(stop_agents(st.procs)))
+        stack.callback(plan.close)  # before the stop: a frozen agent is thawed to hear it
+        if record:  # nothing recorded is lost: saved first on every exit path
+            stack.callback(_save_record, plant, opts.record, hooks.say, st.output_errors)
         st.procs.update(start(cmds, workdir, env_extra=env_extra))
         plant.procs = st.procs  # for on_step hooks
         if hooks.say is not None:

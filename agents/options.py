@@ -526,12 +526,6 @@ class PlantOptions(SwarmOptions, ZenohOptions):
     """policy file to serve"""
 
 
-#: ``hswarm run`` options the plant of ``hswarm plant`` does not take.
-RUN_ONLY = ("policy", "ensemble", "coordination", "fault", "record", "explore", "swap_policy",
-            "swap_at", "no_auth", "routers", "echo", "warmup", "chunk_bytes", "every",
-            "workdir", "auth", "security")
-
-
 @dataclass(frozen=True, kw_only=True)
 class RunOptions(SwarmOptions, ZenohOptions):
     """``hswarm run DOMAIN``: the plant here, every decider its own process, one summary."""
@@ -691,13 +685,6 @@ class RunOptions(SwarmOptions, ZenohOptions):
         if self.auth != "default" or self.no_auth:
             return self.auth == "on" and not self.no_auth
         return not (self.zenoh_config or self.connect or self.plane or self.own_auth)
-
-    def plant_options(self, **changes) -> PlantOptions:
-        """The plant's share of these options (``policy`` etc. from ``changes``)."""
-        kw = {f.name: getattr(self, f.name) for f in fields(PlantOptions)
-              if f.name not in RUN_ONLY and f.name != "policy"}
-        kw.update(changes)
-        return PlantOptions(**kw)
 
     def check_outputs(self) -> None:
         """Every output path can be written, before the swarm starts (:class:`OptionError`)."""

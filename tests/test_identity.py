@@ -76,6 +76,7 @@ def test_a_peer_with_agent_1s_credential_speaks_for_nobody_else(bike, tmp_path) 
         assert rep["received"].get(wire.swap_key(sw), 0) == 0, a
         assert rep["state_steps"]["foreign"] == 0
     assert not any(r.ok for r in ctx["swap_replies"] or [])  # no swap for agent_1's identity
+    assert not list(work.glob(".credentials-*"))  # the passwords do not outlive the run
 
 
 def test_a_run_on_given_planes_is_authenticated_or_refused() -> None:
