@@ -175,6 +175,13 @@ def add_arguments(parser: argparse.ArgumentParser, cls: type, *,
                                                                   if many else ""))
 
 
+@functools.cache
+def _bases(cls: type) -> tuple[tuple[Any, bool, bool], ...]:
+    """:func:`_base` of every field of ``cls``, in :func:`specs` order."""
+    hints = typing.get_type_hints(cls)
+    return tuple(_base(hints[f.name]) for f in fields(cls))
+
+
 def _is_a(x: Any, tp: Any) -> bool:
     """Whether ``x`` is a value of the field type ``tp`` (a float field takes an int; a bool
     is no int)."""
@@ -206,9 +213,8 @@ class Options:
         """Refuse what the runtime cannot honour (:class:`OptionError`); subclasses extend.
         Here: every value has its field's type (a programmatic caller gets the same refusal
         as the command line)."""
-        hints = typing.get_type_hints(type(self))
-        for s in specs(type(self)):
-            tp, optional, many = _base(hints[s.name])
+        for s, (tp, optional, many) in zip(specs(type(self)), _bases(type(self)),
+                                           strict=True):
             v = getattr(self, s.name)
             items = v if many else (v,)
             if many and not isinstance(v, tuple):
