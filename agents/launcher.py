@@ -391,6 +391,7 @@ class _Identities:
     env: dict[str, dict[str, str]]
     authentication: str
     secrets_file: Path | None = None  # removed with the run (the passwords do not outlive it)
+    admin_config: Path | None = None  # the operator's hswarm swap --zenoh-config (0600)
 
     def env_of(self, name: str) -> dict[str, str]:
         return self.env.get(name, {})
@@ -417,14 +418,19 @@ def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], work
             conf[r] = workdir / f"{r}.json5"
             conf[r].write_text(json.dumps(secure.secure_router_dict(
                 opts.swarm, names, listen=ep, dictionary_file=str(users)), indent=1))
+        admin = _private(workdir / "admin-client.json5", {
+            "mode": "client", "connect": {"endpoints": router_eps[:1]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": {"user": keys.ADMIN_USER,
+                                              "password": pw[keys.ADMIN_USER]}}}})
         return _Identities(
             conf, zen, ['transport/auth/usrpwd/user:"plant"',
                         f"transport/auth/usrpwd/password:{json.dumps(pw['plant'])}"],
             {a: {session.SECRET_ENV: pw[a], session.USER_ENV: a} for a in names},
-            "per-process passwords; router access control from the key table", users)
+            "per-process passwords; router access control from the key table", users, admin)
     tls = workdir / "tls"
-    paths = certs.make_all(tls, ["plant", *names], {r: ["127.0.0.1", "localhost"]
-                                                     for r in routers})
+    paths = certs.make_all(tls, ["plant", *names, keys.ADMIN_USER],
+                           {r: ["127.0.0.1", "localhost"] for r in routers})
     ca = str(paths["ca"][1])
     for r, ep in zip(routers, router_eps, strict=True):
         key_path, cert_path = paths[r]
@@ -437,9 +443,20 @@ def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], work
         ca, str(tls / "plant.crt"), str(tls / "plant.key"), list(router_eps)), indent=1))
     who_cfg = (f'transport/link/tls/connect_certificate:"{tls}/{WHO}.crt"',
                f'transport/link/tls/connect_private_key:"{tls}/{WHO}.key"')
+    admin = _private(workdir / "admin-client.json5", secure.mtls_client_dict(
+        ca, str(tls / f"{keys.ADMIN_USER}.crt"), str(tls / f"{keys.ADMIN_USER}.key"),
+        router_eps[:1]))
     return _Identities(conf, zen.replace(zenoh_config=str(client), cfg=(*zen.cfg, *who_cfg)),
                        [], {}, "mutual TLS: a certificate per process; router access control "
-                       "from the key table")
+                       "from the key table", admin_config=admin)
+
+
+def _private(path: Path, conf: dict) -> Path:
+    """Write a Zenoh configuration only its owner can read (it holds a credential)."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        json.dump(conf, fh, indent=1)
+    return path
 
 
 def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
@@ -485,8 +502,9 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
             plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
             env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
         ids = _identities(opts, zen, router_eps, workdir)
-        if ids is not None and ids.secrets_file is not None:
-            stack.callback(ids.secrets_file.unlink, missing_ok=True)
+        for f in (ids.secrets_file, ids.admin_config) if ids is not None else ():
+            if f is not None:
+                stack.callback(f.unlink, missing_ok=True)
         if ids is not None:
             zen, plant_cfg = ids.client, [*plant_cfg, *ids.plant_cfg,
                                           *(c.replace(WHO, "plant") for c in ids.client.cfg
@@ -565,6 +583,10 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
                 hooks.say(f"all {len(plant.agents)} agents joined in {startup:.1f} s (each "
                           f"process fetched policy {plant.policy_id[:12]} over the bus); "
                           f"running {n_steps} steps")
+                if ids is not None and ids.admin_config is not None:
+                    hooks.say(f"a live swap while it runs: hswarm swap --swarm {opts.swarm} "
+                              f"--zenoh-config {ids.admin_config} NEW.npz (the admin identity; "
+                              "the file goes with the run)")
             summary = plant.run(n_steps, hooks.progress, opts.every, restart=opts.restart,
                                 on_step=on_step, procs=st.procs)
             summary["startup_s"] = round(startup, 3)

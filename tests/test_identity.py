@@ -87,3 +87,39 @@ def test_a_run_on_given_planes_is_authenticated_or_refused() -> None:
     given = RunOptions(domain="bicycle", plane=planes, cfg=(
         'transport/auth/usrpwd/user:"{who}"', 'transport/auth/usrpwd/password:"x"'))
     assert given.own_auth and not given.secret  # the routers' credentials, as given
+
+
+@pytest.mark.timeout(150)
+@pytest.mark.parametrize("security", ["acl", "mtls"])
+def test_the_operator_swaps_live_through_the_runs_access_control(security, bike, tmp_path):
+    """``hswarm swap`` with the run's admin configuration (0600, removed with the run) hands
+    the running plant a new policy through the routers' access control."""
+    import subprocess
+    import sys
+
+    from hswarm.lab.paper import train_policy
+
+    new = train_policy("bicycle", "h-alp", episodes=50, seed=1).save(tmp_path / "new.npz")
+    sw, work = f"opswap{security}", tmp_path / "run"
+    work.mkdir()
+    ctx: dict = {}
+
+    def hook(plant, procs):  # noqa: ARG001
+        if plant.steps == 30:
+            admin = work / "admin-client.json5"
+            ctx["mode"] = admin.stat().st_mode & 0o777
+            ctx["p"] = subprocess.Popen(
+                [sys.executable, "-m", "hswarm.cli", "swap", "--swarm", sw, str(new),
+                 "--zenoh-config", str(admin), "--at-step", "450"],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        return True
+
+    s = run("h", "bicycle", bike, 2, steps=700, swarm=sw, deadline_ms=1000, realtime=True,
+            security=security, workdir=str(work), on_step=hook)
+    out, _ = ctx["p"].communicate(timeout=30)
+    assert ctx["p"].returncode == 0, out
+    assert ctx["mode"] == 0o600
+    (swp,) = s["policy_switches"]
+    assert swp["step"] == 450 and swp["agents_switched"] == 2 and s["mixed_steps"] == 0
+    assert s["steps"] == 700 and not s["terminated"]
+    assert not (work / "admin-client.json5").exists()  # the credential goes with the run
