@@ -397,23 +397,45 @@ class _Identities:
         return self.env.get(name, {})
 
 
-def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], workdir: Path
-                ) -> _Identities | None:
+def _credentials(path: Path, who: list[str]) -> dict[str, str]:
+    """A fresh password per user, written as a 0600 ``user:password`` dictionary."""
+    pw = {u: secrets.token_urlsafe(18) for u in who}
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.writelines(f"{u}:{p}\n" for u, p in pw.items())
+    return pw
+
+
+def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], workdir: Path,
+                star: bool = False) -> _Identities | None:
     """The per-process identities of ``--security acl`` (a password each, in a 0600
     dictionary only the routers read) or ``mtls`` (a per-run CA, a certificate each); the
-    routers' access control is generated from the key table for this swarm's agents."""
-    if opts.security == "secret":
+    routers' access control is generated from the key table for this swarm's agents.
+    ``star`` (the default ``secret`` on the loopback star, coordination h): a password per
+    process too, and the plant -- the hub every agent links to, peers do not route -- enforces
+    the same access control on its own session, so an agent can put only its own bits."""
+    if opts.security == "secret" and not star:
         return None
     names = list(parallel_env(opts.domain, opts.group_spec,
                               **dict(opts.domain_params)).possible_agents)
+    if opts.security == "secret":
+        users = workdir / f".zenoh-users-{os.getpid()}"
+        pw = _credentials(users, ["plant", *names])
+        rules, subjects, policies = secure.acl_rules(opts.swarm, names,
+                                                     (keys.PLANT, keys.AGENT))
+        acl = {"enabled": True, "default_permission": "deny", "rules": rules,
+               "subjects": subjects, "policies": policies}
+        return _Identities(
+            {}, zen, [*session.run_secret_cfg("plant", pw["plant"], str(users)),
+                      f"access_control:{json.dumps(acl)}"],
+            {a: {session.SECRET_ENV: pw[a], session.USER_ENV: a} for a in names},
+            "per-run secret, one per process; the plant enforces the key table's access "
+            "control", users)
     routers = [f"router{r}" for r in range(len(router_eps))]
     conf: dict[str, Path] = {}
     if opts.security == "acl":
-        pw = {who: secrets.token_urlsafe(18) for who in ["plant", *names, keys.ADMIN_USER]}
         users = workdir / f".credentials-{os.getpid()}"
-        fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as fh:
-            fh.writelines(f"{who}:{p}\n" for who, p in pw.items())
+        pw = _credentials(users, ["plant", *names, keys.ADMIN_USER])
         for r, ep in zip(routers, router_eps, strict=True):
             conf[r] = workdir / f"{r}.json5"
             conf[r].write_text(json.dumps(secure.secure_router_dict(
@@ -492,7 +514,10 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
             tempfile.TemporaryDirectory(prefix=f"hswarm-{mode}-")))
         plant_cfg = [c.replace(WHO, "plant") for c in zen.cfg]
         env_extra: dict[str, str] = {}
-        if auth:  # a per-run secret: nobody without it can join this run's Zenoh sessions
+        # on our own loopback star in h mode, a secret per process and the plant's ACL
+        ids = _identities(opts, zen, router_eps, workdir,
+                          star=auth and mode == "h" and not router_eps)
+        if auth and ids is None:  # a per-run secret: nobody without it can join this run
             secret = secrets.token_urlsafe(24)
             users = workdir / f".zenoh-users-{os.getpid()}"
             fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -501,7 +526,6 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
             stack.callback(users.unlink, missing_ok=True)  # the secret does not outlive the run
             plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
             env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}
-        ids = _identities(opts, zen, router_eps, workdir)
         for f in (ids.secrets_file, ids.admin_config) if ids is not None else ():
             if f is not None:
                 stack.callback(f.unlink, missing_ok=True)

@@ -571,11 +571,13 @@ class RunOptions(SwarmOptions, ZenohOptions):
     client; N >= 2: redundant planes (every process holds a session to each, agents/bus.py), so
     --fault kill:router0@STEP changes only counters"""
     security: Literal["secret", "acl", "mtls"] = "secret"
-    """secret: one per-run secret (Zenoh user/password) shared by the run's processes on the
-    loopback star or its routers; acl: the run's routers (--routers, at least 1) enforce the key
-    table's access control and every process authenticates as itself (its own per-run password,
-    handed through its environment); mtls: the same with a per-run CA and a certificate per
-    process (common name = its name) over TLS links"""
+    """secret: per-run Zenoh user/password secrets -- on the loopback star with --coordination
+    h one per process, and the plant's own session enforces the key table's access control (an
+    agent can put only its own bits); with --routers, sequential or central, one shared by the
+    run's processes; acl: the run's routers (--routers, at least 1) enforce the key table's
+    access control and every process authenticates as itself (its own per-run password, handed
+    through its environment); mtls: the same with a per-run CA and a certificate per process
+    (common name = its name) over TLS links"""
     # programmatic options (benchmarks, tests): on the command line, not in --help
     echo: bool = opt(False, hidden=True)
     """h agents answer with fixed bits (the transport floor of hswarm bench swarm)"""

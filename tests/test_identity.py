@@ -25,20 +25,29 @@ def bike():
 
 
 @pytest.mark.timeout(150)
-def test_a_peer_with_agent_1s_credential_speaks_for_nobody_else(bike, tmp_path) -> None:
-    sw, work = "ident", tmp_path / "run"
+@pytest.mark.parametrize("security", ["secret", "acl"])
+def test_a_peer_with_agent_1s_credential_speaks_for_nobody_else(security, bike,
+                                                                tmp_path) -> None:
+    """``secret``: the default loopback star, the plant's own session enforcing the key table;
+    ``acl``: the run's router enforcing it."""
+    sw, work = f"ident{security}", tmp_path / "run"
     work.mkdir()
     ctx: dict = {"n": 0, "swap_replies": None}
+    star = f"tcp/127.0.0.1:{session.free_port()}"
 
     def hook(plant, procs):  # noqa: ARG001
         k = plant.steps
         if k == 50:  # agent_1's credential, as a stolen copy of the run's dictionary gives it
-            (creds,) = work.glob(".credentials-*")
+            (creds,) = [*work.glob(".credentials-*"), *work.glob(".zenoh-users-*")]
             pw = dict(line.split(":", 1) for line in creds.read_text().split())
-            ep = json.loads((work / "router0.json5").read_text())["listen"]["endpoints"][0]
-            conf = session.make_config("client", connect=[ep], listen=[], cfg=[
-                'mode:"client"', 'transport/auth/usrpwd/user:"agent_1"',
-                f"transport/auth/usrpwd/password:{json.dumps(pw['agent_1'])}"])
+            who = ['transport/auth/usrpwd/user:"agent_1"',
+                   f"transport/auth/usrpwd/password:{json.dumps(pw['agent_1'])}"]
+            if security == "acl":
+                ep = json.loads((work / "router0.json5").read_text())["listen"]["endpoints"][0]
+                conf = session.make_config("client", connect=[ep], listen=[],
+                                           cfg=['mode:"client"', *who])
+            else:  # a peer of the plant's star, as the agents are
+                conf = session.make_config("agent", connect=[star], cfg=who)
             ctx["z"] = session.open_session(conf)
             time.sleep(0.5)  # its declarations reach the router
         if 60 <= k < 160 and "z" in ctx:
@@ -57,13 +66,15 @@ def test_a_peer_with_agent_1s_credential_speaks_for_nobody_else(bike, tmp_path) 
 
     try:
         s = run("h", "bicycle", bike, 2, steps=400, swarm=sw, deadline_ms=1000,
-                security="acl", workdir=str(work), on_step=hook)
+                security=security, workdir=str(work), on_step=hook,
+                **({"listen": [star]} if security == "secret" else {}))
     finally:
         if "z" in ctx:
             ctx["z"].close()
     n = ctx["n"]
     assert n == 100
-    assert s["authentication"].startswith("per-process passwords")
+    assert s["authentication"].startswith({"secret": "per-run secret, one per process",
+                                           "acl": "per-process passwords"}[security])
     assert s["steps"] == 400 and not s["terminated"] and s["agreement"] == 1.0
     # only agent_1's own key reached the plant: n malformed messages, nothing else
     assert s["dropped"] == {"malformed": n}, s["dropped"]
@@ -76,7 +87,7 @@ def test_a_peer_with_agent_1s_credential_speaks_for_nobody_else(bike, tmp_path) 
         assert rep["received"].get(wire.swap_key(sw), 0) == 0, a
         assert rep["state_steps"]["foreign"] == 0
     assert not any(r.ok for r in ctx["swap_replies"] or [])  # no swap for agent_1's identity
-    assert not list(work.glob(".credentials-*"))  # the passwords do not outlive the run
+    assert not [*work.glob(".credentials-*"), *work.glob(".zenoh-users-*")]  # gone with it
 
 
 def test_a_run_on_given_planes_is_authenticated_or_refused() -> None:

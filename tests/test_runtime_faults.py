@@ -368,7 +368,7 @@ def test_by_default_a_rogue_local_peer_cannot_join_the_run(bike, tmp_path) -> No
     finally:
         if "z" in ctx:
             ctx["z"].close()
-    assert s["authentication"] == "per-run secret"
+    assert s["authentication"].startswith("per-run secret")
     assert not list(tmp_path.glob(".zenoh-users*"))  # the secret does not outlive the run
     assert ctx["puts"] >= 200 and ctx["heard"] == 0 and ctx["replies"] == 0
     assert s["dropped"] == {} and s["invalid_messages"] == 0 and s["foreign_state"] == 0
