@@ -397,12 +397,18 @@ class _Identities:
         return self.env.get(name, {})
 
 
-def _credentials(path: Path, who: list[str]) -> dict[str, str]:
-    """A fresh password per user, written as a 0600 ``user:password`` dictionary."""
-    pw = {u: secrets.token_urlsafe(18) for u in who}
+def _write_private(path: Path, text: str) -> Path:
+    """Write ``text`` to a file only its owner can read (it holds a credential)."""
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w") as fh:
-        fh.writelines(f"{u}:{p}\n" for u, p in pw.items())
+        fh.write(text)
+    return path
+
+
+def _credentials(path: Path, who: list[str], nbytes: int = 18) -> dict[str, str]:
+    """A fresh password per user, written as a 0600 ``user:password`` dictionary."""
+    pw = {u: secrets.token_urlsafe(nbytes) for u in who}
+    _write_private(path, "".join(f"{u}:{p}\n" for u, p in pw.items()))
     return pw
 
 
@@ -475,10 +481,7 @@ def _identities(opts: RunOptions, zen: ZenohOptions, router_eps: list[str], work
 
 def _private(path: Path, conf: dict) -> Path:
     """Write a Zenoh configuration only its owner can read (it holds a credential)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w") as fh:
-        json.dump(conf, fh, indent=1)
-    return path
+    return _write_private(path, json.dumps(conf, indent=1))
 
 
 def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
@@ -518,11 +521,8 @@ def launch(opts: RunOptions, policy, hooks: Hooks | None = None, *, states=None,
         ids = _identities(opts, zen, router_eps, workdir,
                           star=auth and mode == "h" and not router_eps)
         if auth and ids is None:  # a per-run secret: nobody without it can join this run
-            secret = secrets.token_urlsafe(24)
             users = workdir / f".zenoh-users-{os.getpid()}"
-            fd = os.open(users, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-            with os.fdopen(fd, "w") as fh:
-                fh.write(f"{session.RUN_USER}:{secret}\n")
+            secret = _credentials(users, [session.RUN_USER], nbytes=24)[session.RUN_USER]
             stack.callback(users.unlink, missing_ok=True)  # the secret does not outlive the run
             plant_cfg += session.run_secret_cfg(session.RUN_USER, secret, str(users))
             env_extra = {session.SECRET_ENV: secret, session.DICTIONARY_ENV: str(users)}

@@ -884,10 +884,12 @@ class ClusterOptions(SwarmOptions):
             raise OptionError("--failover with --routers 1: fail-over needs two routers")
         if self.counts is not None:
             try:
-                assert all(int(c) >= 1 for c in self.counts.split(","))
-            except (ValueError, AssertionError):
+                ok = all(int(c) >= 1 for c in self.counts.split(","))
+            except ValueError:
+                ok = False
+            if not ok:  # an explicit check: an assert would vanish under python -O
                 raise OptionError(f"--counts {self.counts!r}: give agent counts, e.g. "
-                                  "1,2,4,8,16") from None
+                                  "1,2,4,8,16")
 
     @property
     def agent_counts(self) -> list[int]:

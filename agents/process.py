@@ -510,7 +510,7 @@ class Faults:
 def answer_loop(ans: Answerer, faults: Faults | None = None) -> int:
     """The one decision loop of every agent process: input -> decide -> (faults) -> publish,
     until a stop signal; the answerer's report fields are written on every exit."""
-    faults = faults if faults and ans.kind in ("h", "central") else None
+    faults = faults if faults and "explore" in deciders.SUPPORTS[ans.kind] else None
     busy = _Busy()
     _ready(ans.report)
     try:

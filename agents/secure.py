@@ -26,8 +26,6 @@ from pathlib import Path
 
 from agents import keys, wire
 
-ALL_DECLS = ["declare_subscriber", "declare_queryable", "declare_liveliness_subscriber"]
-
 
 def agent_names(n: int) -> list[str]:
     """The default agent names of a swarm of ``n`` agents (the swarm env's names)."""
